@@ -1,0 +1,654 @@
+//! The Baby language (`envs/babyai/core/verifier.py`): object descriptions, instruction trees, their
+//! mission strings (word for word as MiniGrid writes them) and the verifiers that decide success.
+//!
+//! An instruction is built from an [`InstrSpec`] (what the generator or a snapshot says) into an
+//! [`Instr`]: a tree whose leaves refer to [`ObjDesc`]s by index, because the expert bot keeps
+//! references to the same descriptions the verifier updates (MiniGrid shares the Python objects).
+
+use super::layout::RoomLayout;
+use crate::env::grid::{Action, Cell, Color, MiniGrid, ObjId, ObjType, Pos, DIR_TO_VEC};
+use std::fmt;
+use std::str::FromStr;
+
+/// `LOC_NAMES = [left, right, front, behind]`, relative to the agent's start pose.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Loc {
+    Left,
+    Right,
+    Front,
+    Behind,
+}
+
+impl Loc {
+    /// In `LOC_NAMES` order (the generators draw from it).
+    pub const ALL: [Loc; 4] = [Loc::Left, Loc::Right, Loc::Front, Loc::Behind];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Loc::Left => "left",
+            Loc::Right => "right",
+            Loc::Front => "front",
+            Loc::Behind => "behind",
+        }
+    }
+}
+
+impl FromStr for Loc {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Loc::ALL.iter().copied().find(|l| l.name() == s).ok_or_else(|| {
+            format!("unknown location '{s}' (expected one of: left, right, front, behind)")
+        })
+    }
+}
+
+/// `OBJ_TYPES = [box, ball, key, door]`.
+pub const OBJ_TYPES: [ObjType; 4] = [ObjType::Box, ObjType::Ball, ObjType::Key, ObjType::Door];
+/// `OBJ_TYPES_NOT_DOOR = [box, ball, key]`.
+pub const OBJ_TYPES_NOT_DOOR: [ObjType; 3] = [ObjType::Box, ObjType::Ball, ObjType::Key];
+
+/// What an object description says: type, colour and location (each optional).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct DescSpec {
+    pub typ: Option<ObjType>,
+    pub color: Option<Color>,
+    pub loc: Option<Loc>,
+}
+
+impl DescSpec {
+    pub fn new(typ: Option<ObjType>, color: Option<Color>, loc: Option<Loc>) -> DescSpec {
+        DescSpec { typ, color, loc }
+    }
+}
+
+/// `ObjDesc`: a description and the objects it matched.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ObjDesc {
+    pub spec: DescSpec,
+    /// Matching objects, in MiniGrid scan order (x outer, y inner), fixed at reset.
+    pub obj_set: Vec<ObjId>,
+    /// Positions of the tracked objects currently in the grid, in scan order. Refreshed after drops,
+    /// so it may be shorter than, and misaligned with, `obj_set` (the bot relies on that).
+    pub obj_poss: Vec<Pos>,
+}
+
+impl ObjDesc {
+    pub fn new(spec: DescSpec) -> ObjDesc {
+        ObjDesc {
+            spec,
+            obj_set: Vec::new(),
+            obj_poss: Vec::new(),
+        }
+    }
+
+    /// `find_matching_objs`. With `use_location` the set is rebuilt (location words relative to the
+    /// agent's current pose and room); without it only the positions of the tracked objects are.
+    pub fn find_matching_objs(&mut self, w: &MiniGrid, layout: &RoomLayout, use_location: bool) {
+        if use_location {
+            self.obj_set.clear();
+        }
+        self.obj_poss.clear();
+        let agent_room = layout.room_from_pos(w.agent_pos);
+        let d1 = {
+            let (x, y) = DIR_TO_VEC[(w.agent_dir & 3) as usize];
+            Pos::new(x, y)
+        };
+        let d2 = Pos::new(-d1.y, d1.x);
+        for i in 0..w.grid.width {
+            for j in 0..w.grid.height {
+                let p = Pos::new(i, j);
+                // Walls are never described by the generators (the type is always given); they are
+                // not tracked objects here.
+                let Cell::Obj(id) = w.grid.get(p) else {
+                    continue;
+                };
+                if !use_location {
+                    if self.obj_set.contains(&id) {
+                        self.obj_poss.push(p);
+                    }
+                    continue;
+                }
+                let obj = w.obj(id);
+                if self.spec.typ.is_some_and(|t| t != obj.kind) {
+                    continue;
+                }
+                if self.spec.color.is_some_and(|c| c != obj.color) {
+                    continue;
+                }
+                if let Some(loc) = self.spec.loc {
+                    if !layout.pos_inside(agent_room, p) {
+                        continue;
+                    }
+                    let v = p - w.agent_pos;
+                    let ok = match loc {
+                        Loc::Left => v.dot(d2) < 0,
+                        Loc::Right => v.dot(d2) > 0,
+                        Loc::Front => v.dot(d1) > 0,
+                        Loc::Behind => v.dot(d1) < 0,
+                    };
+                    if !ok {
+                        continue;
+                    }
+                }
+                self.obj_set.push(id);
+                self.obj_poss.push(p);
+            }
+        }
+    }
+
+    /// `ObjDesc.surface`: resolves the description, then "the/a [colour] type [location]".
+    pub fn surface(&mut self, w: &MiniGrid, layout: &RoomLayout) -> String {
+        self.find_matching_objs(w, layout, true);
+        let article = if self.obj_set.len() > 1 { "a " } else { "the " };
+        format!("{article}{}", describe(&self.spec))
+    }
+}
+
+/// The description without its article: "[colour ]type[ location phrase]".
+pub fn describe(spec: &DescSpec) -> String {
+    let mut s = spec.typ.map_or("object", |t| t.name()).to_string();
+    if let Some(c) = spec.color {
+        s = format!("{} {s}", c.name());
+    }
+    match spec.loc {
+        Some(Loc::Front) => s.push_str(" in front of you"),
+        Some(Loc::Behind) => s.push_str(" behind you"),
+        Some(l) => {
+            s.push_str(" on your ");
+            s.push_str(l.name());
+        }
+        None => {}
+    }
+    s
+}
+
+/// The instruction kinds of the Baby language, as a generator or a snapshot states them.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum InstrSpec {
+    GoTo(DescSpec),
+    Open(DescSpec),
+    Pickup(DescSpec),
+    PutNext { mv: DescSpec, fixed: DescSpec },
+    /// "A, then B".
+    Before(Box<InstrSpec>, Box<InstrSpec>),
+    /// "A after you B" (B first).
+    After(Box<InstrSpec>, Box<InstrSpec>),
+    /// "A and B" (children are actions).
+    And(Box<InstrSpec>, Box<InstrSpec>),
+}
+
+impl InstrSpec {
+    /// `num_navs_needed`: PutNext counts 2, other actions 1, sequences the sum.
+    pub fn num_navs(&self) -> u32 {
+        match self {
+            InstrSpec::PutNext { .. } => 2,
+            InstrSpec::GoTo(_) | InstrSpec::Open(_) | InstrSpec::Pickup(_) => 1,
+            InstrSpec::Before(a, b) | InstrSpec::After(a, b) | InstrSpec::And(a, b) => {
+                a.num_navs() + b.num_navs()
+            }
+        }
+    }
+
+    /// Number of action (leaf) instructions.
+    pub fn num_leaves(&self) -> u32 {
+        match self {
+            InstrSpec::Before(a, b) | InstrSpec::After(a, b) | InstrSpec::And(a, b) => {
+                a.num_leaves() + b.num_leaves()
+            }
+            _ => 1,
+        }
+    }
+
+    /// Checks MiniGrid's constructor assertions: Open takes a door, Pickup/PutNext move no door,
+    /// And joins two actions, Before/After join actions or Ands.
+    pub fn check(&self) -> Result<(), String> {
+        let is_action = |s: &InstrSpec| {
+            !matches!(
+                s,
+                InstrSpec::Before(..) | InstrSpec::After(..) | InstrSpec::And(..)
+            )
+        };
+        match self {
+            InstrSpec::GoTo(_) => Ok(()),
+            InstrSpec::Open(d) if d.typ != Some(ObjType::Door) => {
+                Err("'open' needs a door description".into())
+            }
+            InstrSpec::Open(_) => Ok(()),
+            InstrSpec::Pickup(d) if d.typ == Some(ObjType::Door) => {
+                Err("'pick up' cannot take a door".into())
+            }
+            InstrSpec::Pickup(_) => Ok(()),
+            InstrSpec::PutNext { mv, .. } if mv.typ == Some(ObjType::Door) => {
+                Err("'put' cannot move a door".into())
+            }
+            InstrSpec::PutNext { .. } => Ok(()),
+            InstrSpec::And(a, b) => {
+                if !is_action(a) || !is_action(b) {
+                    return Err("'and' joins two action instructions".into());
+                }
+                Ok(())
+            }
+            InstrSpec::Before(a, b) | InstrSpec::After(a, b) => {
+                for c in [a, b] {
+                    if !is_action(c) && !matches!(**c, InstrSpec::And(..)) {
+                        return Err("'then'/'after you' join actions or 'and' instructions".into());
+                    }
+                    c.check()?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+/// Index of a description in [`Instr::descs`].
+pub type DescId = usize;
+
+/// A leaf (action) instruction.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LeafKind {
+    GoTo(DescId),
+    Open(DescId),
+    Pickup(DescId),
+    PutNext { mv: DescId, fixed: DescId },
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Leaf {
+    pub kind: LeafKind,
+    /// `preCarrying` (Pickup and PutNext): what was carried when this leaf was last verified.
+    pub pre_carrying: Option<ObjId>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SeqKind {
+    Before,
+    After,
+    And,
+}
+
+/// A verifier's answer; `NotRun` is MiniGrid's initial `False` of `a_done`/`b_done`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    NotRun,
+    Continue,
+    Success,
+    Failure,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::NotRun => "false",
+            Status::Continue => "continue",
+            Status::Success => "success",
+            Status::Failure => "failure",
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SeqNode {
+    pub kind: SeqKind,
+    pub a: Node,
+    pub b: Node,
+    pub a_done: Status,
+    pub b_done: Status,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Node {
+    Leaf(Leaf),
+    Seq(Box<SeqNode>),
+}
+
+/// An instruction tree with its descriptions and verifier state.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Instr {
+    pub spec: InstrSpec,
+    /// Descriptions in pre-order (subtree a before b; PutNext's move before fixed).
+    pub descs: Vec<ObjDesc>,
+    pub root: Node,
+}
+
+impl Instr {
+    pub fn new(spec: InstrSpec) -> Instr {
+        let mut descs = Vec::new();
+        let root = build(&spec, &mut descs);
+        Instr { spec, descs, root }
+    }
+
+    /// `Instr.surface`: the mission string; resolves every description against the current state.
+    pub fn surface(&mut self, w: &MiniGrid, layout: &RoomLayout) -> String {
+        surface_node(&self.root, &mut self.descs, w, layout)
+    }
+
+    /// `reset_verifier`: resolves every description (with locations) and clears verifier state.
+    pub fn reset_verifier(&mut self, w: &MiniGrid, layout: &RoomLayout) {
+        for d in &mut self.descs {
+            d.find_matching_objs(w, layout, true);
+        }
+        reset_node(&mut self.root);
+    }
+
+    /// `update_objs_poss`: after a drop, re-scan the positions of the tracked objects.
+    pub fn update_objs_poss(&mut self, w: &MiniGrid, layout: &RoomLayout) {
+        for d in &mut self.descs {
+            d.find_matching_objs(w, layout, false);
+        }
+    }
+
+    /// `instrs.verify(action)`, after the environment step.
+    pub fn verify(&mut self, w: &MiniGrid, action: Action) -> Status {
+        verify_node(&mut self.root, &self.descs, w, action)
+    }
+
+    /// `num_navs_needed`.
+    pub fn num_navs(&self) -> u32 {
+        self.spec.num_navs()
+    }
+
+    /// The leaves in execution-independent pre-order.
+    pub fn leaves(&self) -> Vec<&Leaf> {
+        let mut out = Vec::new();
+        collect_leaves(&self.root, &mut out);
+        out
+    }
+
+    /// Pre-order `[a_done, b_done]` of every sequence node (root, subtree a, subtree b).
+    pub fn seq_status(&self) -> Vec<[Status; 2]> {
+        let mut out = Vec::new();
+        seq_status_node(&self.root, &mut out);
+        out
+    }
+
+    /// `RoomGridLevel.validate_instrs`: rejects PutNext whose objects overlap or are already next to
+    /// each other, and (with `unblocking`) any key description whose colour opens a locked door.
+    /// Resolves PutNext descriptions as a side effect, as MiniGrid does.
+    pub fn validate(
+        &mut self,
+        w: &MiniGrid,
+        layout: &RoomLayout,
+        locked_door_colors: Option<&[Color]>,
+    ) -> Result<(), &'static str> {
+        validate_node(&self.root, &mut self.descs, w, layout, locked_door_colors)
+    }
+}
+
+fn build(spec: &InstrSpec, descs: &mut Vec<ObjDesc>) -> Node {
+    let add = |d: &DescSpec, descs: &mut Vec<ObjDesc>| {
+        descs.push(ObjDesc::new(*d));
+        descs.len() - 1
+    };
+    let leaf = |kind| {
+        Node::Leaf(Leaf {
+            kind,
+            pre_carrying: None,
+        })
+    };
+    let seq = |kind, a, b| {
+        Node::Seq(Box::new(SeqNode {
+            kind,
+            a,
+            b,
+            a_done: Status::NotRun,
+            b_done: Status::NotRun,
+        }))
+    };
+    match spec {
+        InstrSpec::GoTo(d) => leaf(LeafKind::GoTo(add(d, descs))),
+        InstrSpec::Open(d) => leaf(LeafKind::Open(add(d, descs))),
+        InstrSpec::Pickup(d) => leaf(LeafKind::Pickup(add(d, descs))),
+        InstrSpec::PutNext { mv, fixed } => {
+            let mv = add(mv, descs);
+            let fixed = add(fixed, descs);
+            leaf(LeafKind::PutNext { mv, fixed })
+        }
+        InstrSpec::Before(a, b) => {
+            let a = build(a, descs);
+            seq(SeqKind::Before, a, build(b, descs))
+        }
+        InstrSpec::After(a, b) => {
+            let a = build(a, descs);
+            seq(SeqKind::After, a, build(b, descs))
+        }
+        InstrSpec::And(a, b) => {
+            let a = build(a, descs);
+            seq(SeqKind::And, a, build(b, descs))
+        }
+    }
+}
+
+fn surface_node(node: &Node, descs: &mut [ObjDesc], w: &MiniGrid, layout: &RoomLayout) -> String {
+    match node {
+        Node::Leaf(l) => match l.kind {
+            LeafKind::GoTo(d) => format!("go to {}", descs[d].surface(w, layout)),
+            LeafKind::Open(d) => format!("open {}", descs[d].surface(w, layout)),
+            LeafKind::Pickup(d) => format!("pick up {}", descs[d].surface(w, layout)),
+            LeafKind::PutNext { mv, fixed } => {
+                let m = descs[mv].surface(w, layout);
+                let f = descs[fixed].surface(w, layout);
+                format!("put {m} next to {f}")
+            }
+        },
+        Node::Seq(s) => {
+            let a = surface_node(&s.a, descs, w, layout);
+            let b = surface_node(&s.b, descs, w, layout);
+            let sep = match s.kind {
+                SeqKind::Before => ", then ",
+                SeqKind::After => " after you ",
+                SeqKind::And => " and ",
+            };
+            format!("{a}{sep}{b}")
+        }
+    }
+}
+
+fn reset_node(node: &mut Node) {
+    match node {
+        Node::Leaf(l) => l.pre_carrying = None,
+        Node::Seq(s) => {
+            reset_node(&mut s.a);
+            reset_node(&mut s.b);
+            s.a_done = Status::NotRun;
+            s.b_done = Status::NotRun;
+        }
+    }
+}
+
+fn collect_leaves<'a>(node: &'a Node, out: &mut Vec<&'a Leaf>) {
+    match node {
+        Node::Leaf(l) => out.push(l),
+        Node::Seq(s) => {
+            collect_leaves(&s.a, out);
+            collect_leaves(&s.b, out);
+        }
+    }
+}
+
+fn seq_status_node(node: &Node, out: &mut Vec<[Status; 2]>) {
+    if let Node::Seq(s) = node {
+        out.push([s.a_done, s.b_done]);
+        seq_status_node(&s.a, out);
+        seq_status_node(&s.b, out);
+    }
+}
+
+fn verify_leaf(l: &mut Leaf, descs: &[ObjDesc], w: &MiniGrid, action: Action) -> Status {
+    match l.kind {
+        // Success on any action that leaves the agent facing a tracked position.
+        LeafKind::GoTo(d) => {
+            let front = w.front_pos();
+            if descs[d].obj_poss.contains(&front) {
+                Status::Success
+            } else {
+                Status::Continue
+            }
+        }
+        LeafKind::Open(d) => {
+            if action != Action::Toggle {
+                return Status::Continue;
+            }
+            if let Cell::Obj(id) = w.grid.get(w.front_pos()) {
+                if descs[d].obj_set.contains(&id) && w.obj(id).is_open {
+                    return Status::Success;
+                }
+            }
+            Status::Continue
+        }
+        LeafKind::Pickup(d) => {
+            let pre = l.pre_carrying;
+            l.pre_carrying = w.carrying;
+            if action != Action::Pickup {
+                return Status::Continue;
+            }
+            if pre.is_none() {
+                if let Some(c) = w.carrying {
+                    if descs[d].obj_set.contains(&c) {
+                        return Status::Success;
+                    }
+                }
+            }
+            l.pre_carrying = w.carrying;
+            Status::Continue
+        }
+        LeafKind::PutNext { mv, fixed } => {
+            let pre = l.pre_carrying;
+            l.pre_carrying = w.carrying;
+            if action != Action::Drop {
+                return Status::Continue;
+            }
+            for &a in &descs[mv].obj_set {
+                if pre != Some(a) {
+                    continue;
+                }
+                let pa = w.obj(a).cur_pos;
+                if descs[fixed].obj_poss.iter().any(|&pb| pa.manhattan(pb) == 1) {
+                    return Status::Success;
+                }
+            }
+            Status::Continue
+        }
+    }
+}
+
+fn verify_node(node: &mut Node, descs: &[ObjDesc], w: &MiniGrid, action: Action) -> Status {
+    let s = match node {
+        Node::Leaf(l) => return verify_leaf(l, descs, w, action),
+        Node::Seq(s) => s,
+    };
+    match s.kind {
+        // Before/After: when the first part succeeds, the second is checked on the same step
+        // (MiniGrid calls `self.verify(action)` again).
+        SeqKind::Before => {
+            if s.a_done != Status::Success {
+                s.a_done = verify_node(&mut s.a, descs, w, action);
+                match s.a_done {
+                    Status::Failure => return Status::Failure,
+                    Status::Success => {}
+                    _ => return Status::Continue,
+                }
+            }
+            s.b_done = verify_node(&mut s.b, descs, w, action);
+            match s.b_done {
+                Status::Failure | Status::Success => s.b_done,
+                _ => Status::Continue,
+            }
+        }
+        SeqKind::After => {
+            if s.b_done != Status::Success {
+                s.b_done = verify_node(&mut s.b, descs, w, action);
+                match s.b_done {
+                    Status::Failure => return Status::Failure,
+                    Status::Success => {}
+                    _ => return Status::Continue,
+                }
+            }
+            s.a_done = verify_node(&mut s.a, descs, w, action);
+            match s.a_done {
+                Status::Failure | Status::Success => s.a_done,
+                _ => Status::Continue,
+            }
+        }
+        SeqKind::And => {
+            if s.a_done != Status::Success {
+                s.a_done = verify_node(&mut s.a, descs, w, action);
+            }
+            if s.b_done != Status::Success {
+                s.b_done = verify_node(&mut s.b, descs, w, action);
+            }
+            if s.a_done == Status::Success && s.b_done == Status::Success {
+                Status::Success
+            } else {
+                Status::Continue
+            }
+        }
+    }
+}
+
+fn validate_node(
+    node: &Node,
+    descs: &mut [ObjDesc],
+    w: &MiniGrid,
+    layout: &RoomLayout,
+    locked: Option<&[Color]>,
+) -> Result<(), &'static str> {
+    match node {
+        Node::Leaf(l) => {
+            if let LeafKind::PutNext { mv, fixed } = l.kind {
+                descs[mv].find_matching_objs(w, layout, true);
+                descs[fixed].find_matching_objs(w, layout, true);
+                let (m, f) = (&descs[mv], &descs[fixed]);
+                if m.obj_set.iter().any(|o| f.obj_set.contains(o)) {
+                    return Err("there are objects that match both lhs and rhs of PutNext");
+                }
+                let next = m.obj_set.iter().any(|&a| {
+                    let pa = w.obj(a).cur_pos;
+                    f.obj_poss.iter().any(|&pb| pa.manhattan(pb) == 1)
+                });
+                if next {
+                    return Err("objs already next to each other");
+                }
+                if m.obj_set.len() == 1 && f.obj_set.len() == 1 && m.obj_set[0] == f.obj_set[0] {
+                    return Err("cannot move an object next to itself");
+                }
+            }
+            if let Some(colors) = locked {
+                let ids: Vec<DescId> = match l.kind {
+                    LeafKind::GoTo(d) | LeafKind::Open(d) | LeafKind::Pickup(d) => vec![d],
+                    LeafKind::PutNext { mv, fixed } => vec![mv, fixed],
+                };
+                for d in ids {
+                    let s = descs[d].spec;
+                    if s.typ == Some(ObjType::Key) && s.color.is_some_and(|c| colors.contains(&c)) {
+                        return Err(
+                            "cannot do anything with/to a key that can be used to open a door",
+                        );
+                    }
+                }
+            }
+            Ok(())
+        }
+        Node::Seq(s) => {
+            validate_node(&s.a, descs, w, layout, locked)?;
+            validate_node(&s.b, descs, w, layout, locked)
+        }
+    }
+}
+
+impl fmt::Display for InstrSpec {
+    /// A mission-like rendering without articles resolved (for logs).
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            InstrSpec::GoTo(d) => write!(f, "go to {}", describe(d)),
+            InstrSpec::Open(d) => write!(f, "open {}", describe(d)),
+            InstrSpec::Pickup(d) => write!(f, "pick up {}", describe(d)),
+            InstrSpec::PutNext { mv, fixed } => {
+                write!(f, "put {} next to {}", describe(mv), describe(fixed))
+            }
+            InstrSpec::Before(a, b) => write!(f, "{a}, then {b}"),
+            InstrSpec::After(a, b) => write!(f, "{a} after you {b}"),
+            InstrSpec::And(a, b) => write!(f, "{a} and {b}"),
+        }
+    }
+}

@@ -1,0 +1,10 @@
+//! BabyAI: the Baby language and its verifiers (`instr`), RoomGrid geometry (`layout`), the
+//! episode (`env`).
+
+pub mod env;
+pub mod instr;
+pub mod layout;
+
+pub use env::{BabyAiEnv, StepResult};
+pub use instr::{DescSpec, Instr, InstrSpec, Loc, ObjDesc, Status};
+pub use layout::RoomLayout;

@@ -1,0 +1,281 @@
+//! `MiniGridEnv`'s state and step semantics (`minigrid/minigrid_env.py`): the agent's pose, what it
+//! carries, the 7 actions exactly as MiniGrid applies them, and the partial observation with
+//! MiniGrid's visibility propagation (`Grid.process_vis`).
+
+use super::constants::{Action, ObjType, DIR_TO_VEC, IMAGE_LEN, VIEW_SIZE};
+use super::grid::Grid;
+use super::object::{Cell, ObjId, Pos, WorldObj, EMPTY_ENC, WALL_ENC};
+
+/// An observation image: MiniGrid's `obs["image"]` as the 147 bytes of the uint8 `(7, 7, 3)` array in
+/// C order, `[vx][vy][c]` (byte index `(vx * 7 + vy) * 3 + c`).
+pub type Image = [u8; IMAGE_LEN];
+
+/// What the agent sees: the 7x7 view (indexed `vx * 7 + vy`) and which cells are visible.
+#[derive(Clone, Debug)]
+pub struct ViewGrid {
+    pub cells: [Cell; 49],
+    pub mask: [bool; 49],
+}
+
+/// The outcome of the base `MiniGridEnv.step` (BabyAI adds verification on top).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BaseStep {
+    pub truncated: bool,
+}
+
+/// The MiniGrid world: grid, objects, agent.
+#[derive(Clone, Debug)]
+pub struct MiniGrid {
+    pub grid: Grid,
+    /// Object arena; grid cells and `carrying` refer to it by [`ObjId`].
+    pub objs: Vec<WorldObj>,
+    pub agent_pos: Pos,
+    /// 0..3, see [`DIR_TO_VEC`].
+    pub agent_dir: u8,
+    pub carrying: Option<ObjId>,
+    pub step_count: u32,
+    pub max_steps: u32,
+}
+
+impl MiniGrid {
+    pub fn new(width: i32, height: i32) -> MiniGrid {
+        MiniGrid {
+            grid: Grid::new(width, height),
+            objs: Vec::new(),
+            agent_pos: Pos::NOWHERE,
+            agent_dir: 0,
+            carrying: None,
+            step_count: 0,
+            max_steps: 0,
+        }
+    }
+
+    pub fn obj(&self, id: ObjId) -> &WorldObj {
+        &self.objs[id.0 as usize]
+    }
+
+    pub fn obj_mut(&mut self, id: ObjId) -> &mut WorldObj {
+        &mut self.objs[id.0 as usize]
+    }
+
+    /// Adds an object to the arena without placing it.
+    pub fn new_obj(&mut self, obj: WorldObj) -> ObjId {
+        let id = ObjId(self.objs.len() as u16);
+        self.objs.push(obj);
+        id
+    }
+
+    /// `put_obj`: places an object at `p`, setting `init_pos` and `cur_pos`.
+    pub fn put_obj(&mut self, id: ObjId, p: Pos) {
+        self.grid.set(p, Cell::Obj(id));
+        let o = self.obj_mut(id);
+        o.init_pos = p;
+        o.cur_pos = p;
+    }
+
+    /// The object at `p`, if any (walls are not objects).
+    pub fn obj_at(&self, p: Pos) -> Option<&WorldObj> {
+        self.grid.get(p).obj().map(|id| self.obj(id))
+    }
+
+    #[inline]
+    pub fn dir_vec(&self) -> Pos {
+        let (x, y) = DIR_TO_VEC[(self.agent_dir & 3) as usize];
+        Pos::new(x, y)
+    }
+
+    /// `right_vec = (-dy, dx)`.
+    #[inline]
+    pub fn right_vec(&self) -> Pos {
+        let d = self.dir_vec();
+        Pos::new(-d.y, d.x)
+    }
+
+    #[inline]
+    pub fn front_pos(&self) -> Pos {
+        self.agent_pos + self.dir_vec()
+    }
+
+    /// Empty, or an open door.
+    pub fn cell_can_overlap(&self, c: Cell) -> bool {
+        match c {
+            Cell::Empty => true,
+            Cell::Wall => false,
+            Cell::Obj(id) => self.obj(id).can_overlap(),
+        }
+    }
+
+    /// Walls and closed doors are opaque.
+    #[inline]
+    pub fn cell_see_behind(&self, c: Cell) -> bool {
+        match c {
+            Cell::Empty => true,
+            Cell::Wall => false,
+            Cell::Obj(id) => self.obj(id).see_behind(),
+        }
+    }
+
+    pub fn encode_cell(&self, c: Cell) -> [u8; 3] {
+        match c {
+            Cell::Empty => EMPTY_ENC,
+            Cell::Wall => WALL_ENC,
+            Cell::Obj(id) => self.obj(id).encode(),
+        }
+    }
+
+    /// `MiniGridEnv.step` without BabyAI's verification: applies `action` exactly as MiniGrid does.
+    pub fn step_base(&mut self, action: Action) -> BaseStep {
+        self.step_count += 1;
+        let fwd_pos = self.front_pos();
+        let fwd_cell = self.grid.get(fwd_pos);
+        match action {
+            Action::Left => self.agent_dir = (self.agent_dir + 3) % 4,
+            Action::Right => self.agent_dir = (self.agent_dir + 1) % 4,
+            Action::Forward => {
+                if self.grid.in_bounds(fwd_pos) && self.cell_can_overlap(fwd_cell) {
+                    self.agent_pos = fwd_pos;
+                }
+            }
+            Action::Pickup => {
+                if let Cell::Obj(id) = fwd_cell {
+                    if self.obj(id).kind.can_pickup() && self.carrying.is_none() {
+                        self.carrying = Some(id);
+                        self.obj_mut(id).cur_pos = Pos::NOWHERE;
+                        self.grid.set(fwd_pos, Cell::Empty);
+                    }
+                }
+            }
+            Action::Drop => {
+                if fwd_cell == Cell::Empty && self.grid.in_bounds(fwd_pos) {
+                    if let Some(id) = self.carrying.take() {
+                        self.grid.set(fwd_pos, Cell::Obj(id));
+                        self.obj_mut(id).cur_pos = fwd_pos;
+                    }
+                }
+            }
+            Action::Toggle => {
+                if let Cell::Obj(id) = fwd_cell {
+                    self.toggle(id, fwd_pos);
+                }
+            }
+            Action::Done => {}
+        }
+        BaseStep {
+            truncated: self.step_count >= self.max_steps,
+        }
+    }
+
+    /// `WorldObj.toggle`: doors open/close (a locked door unlocks and opens in one action when the
+    /// agent carries a key of the same colour); a box is replaced by its (always empty) contents.
+    fn toggle(&mut self, id: ObjId, pos: Pos) {
+        let carrying = self.carrying.map(|c| self.obj(c).clone());
+        let obj = self.obj_mut(id);
+        match obj.kind {
+            ObjType::Door => {
+                if obj.is_locked {
+                    if let Some(k) = carrying {
+                        if k.kind == ObjType::Key && k.color == obj.color {
+                            obj.is_locked = false;
+                            obj.is_open = true;
+                        }
+                    }
+                } else {
+                    obj.is_open = !obj.is_open;
+                }
+            }
+            ObjType::Box => {
+                self.grid.set(pos, Cell::Empty);
+            }
+            _ => {}
+        }
+    }
+
+    /// World cell shown at view cell `(vx, vy)`: `agent_pos + (6 - vy) f + (vx - 3) r`.
+    #[inline]
+    pub fn view_to_world(&self, vx: i32, vy: i32) -> Pos {
+        let f = self.dir_vec();
+        let r = self.right_vec();
+        self.agent_pos + f * (VIEW_SIZE as i32 - 1 - vy) + r * (vx - VIEW_SIZE as i32 / 2)
+    }
+
+    /// `gen_obs_grid`: the rotated 7x7 view, `process_vis`, then the carried object (or nothing)
+    /// drawn in the agent's cell `(3, 6)`.
+    pub fn gen_obs_grid(&self) -> ViewGrid {
+        let mut cells = [Cell::Wall; 49];
+        for vx in 0..7 {
+            for vy in 0..7 {
+                cells[vx * 7 + vy] = self.grid.get(self.view_to_world(vx as i32, vy as i32));
+            }
+        }
+        let mut opaque = [false; 49];
+        for k in 0..49 {
+            opaque[k] = !self.cell_see_behind(cells[k]);
+        }
+        let mask = process_vis(&opaque);
+        for k in 0..49 {
+            if !mask[k] {
+                cells[k] = Cell::Empty;
+            }
+        }
+        cells[3 * 7 + 6] = match self.carrying {
+            Some(id) => Cell::Obj(id),
+            None => Cell::Empty,
+        };
+        ViewGrid { cells, mask }
+    }
+
+    /// `gen_obs()["image"]`.
+    pub fn gen_obs(&self) -> Image {
+        let view = self.gen_obs_grid();
+        let mut img = [0u8; IMAGE_LEN];
+        for k in 0..49 {
+            if view.mask[k] {
+                img[k * 3..k * 3 + 3].copy_from_slice(&self.encode_cell(view.cells[k]));
+            }
+        }
+        img
+    }
+
+    /// `Grid.encode()` of the whole grid, `[x][y][c]` C-order bytes (width * height * 3).
+    pub fn encode_grid(&self) -> Vec<u8> {
+        let (w, h) = (self.grid.width, self.grid.height);
+        let mut out = Vec::with_capacity((w * h * 3) as usize);
+        for x in 0..w {
+            for y in 0..h {
+                out.extend_from_slice(&self.encode_cell(self.grid.get(Pos::new(x, y))));
+            }
+        }
+        out
+    }
+}
+
+/// `Grid.process_vis` on a 7x7 view with the agent at `(3, 6)`: a two-pass row sweep, bottom row
+/// first, spreading along rows and diagonally upwards; opaque cells are visible but do not propagate.
+/// Arrays are indexed `i * 7 + j` (i = view x, j = view y).
+pub fn process_vis(opaque: &[bool; 49]) -> [bool; 49] {
+    let mut mask = [false; 49];
+    mask[3 * 7 + 6] = true;
+    for j in (0..7usize).rev() {
+        for i in 0..6usize {
+            if !mask[i * 7 + j] || opaque[i * 7 + j] {
+                continue;
+            }
+            mask[(i + 1) * 7 + j] = true;
+            if j > 0 {
+                mask[(i + 1) * 7 + j - 1] = true;
+                mask[i * 7 + j - 1] = true;
+            }
+        }
+        for i in (1..7usize).rev() {
+            if !mask[i * 7 + j] || opaque[i * 7 + j] {
+                continue;
+            }
+            mask[(i - 1) * 7 + j] = true;
+            if j > 0 {
+                mask[(i - 1) * 7 + j - 1] = true;
+                mask[i * 7 + j - 1] = true;
+            }
+        }
+    }
+    mask
+}

@@ -1,0 +1,7 @@
+//! lcsd: language-conditioned skill discovery.
+//!
+//! The library holds everything that is not a front end: the BabyAI environment (`env`), datasets
+//! (`data`), and (in later modules) the model, trainer, evaluator and the explorer's session core.
+
+pub mod data;
+pub mod env;
