@@ -4,6 +4,8 @@
 pub mod env;
 pub mod instr;
 pub mod layout;
+pub mod replay;
+pub mod snapshot;
 
 pub use env::{BabyAiEnv, StepResult};
 pub use instr::{DescSpec, Instr, InstrSpec, Loc, ObjDesc, Status};

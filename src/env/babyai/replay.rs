@@ -1,0 +1,269 @@
+//! Checking our port against snapshot records: rebuild the start state, compare the description
+//! matches, mission, `max_steps` and first observation, then drive the episode (with our bot, or with
+//! the recorded actions to test the environment alone) and compare every recorded field per step.
+
+use super::env::BabyAiEnv;
+use super::snapshot::{self, carry_to_rec, image_from_rec, CarryRec, Record};
+use crate::env::grid::{Action, Image};
+use sha2::{Digest, Sha256};
+use std::fmt;
+
+/// Where a replay first disagreed with its record.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Divergence {
+    /// 0 = the start state; k = after the k-th step.
+    pub step: usize,
+    pub field: String,
+    pub expected: String,
+    pub got: String,
+}
+
+impl fmt::Display for Divergence {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "step {}: {}: expected {}, got {}",
+            self.step, self.field, self.expected, self.got
+        )
+    }
+}
+
+fn div(step: usize, field: &str, expected: impl fmt::Debug, got: impl fmt::Debug) -> Divergence {
+    Divergence {
+        step,
+        field: field.to_string(),
+        expected: format!("{expected:?}"),
+        got: format!("{got:?}"),
+    }
+}
+
+/// Chooses the next action: our expert bot, or the record's own actions.
+pub trait ActionSource {
+    /// `last` is the action taken on the previous step (None at the start).
+    fn next_action(&mut self, env: &BabyAiEnv, last: Option<Action>) -> Result<Action, String>;
+    /// The subgoal stack after the last `next_action`, in the record's `bot_stack` form, if known.
+    fn stack(&self, _env: &BabyAiEnv) -> Option<serde_json::Value> {
+        None
+    }
+}
+
+/// Replays a record's actions (checks the environment, verifier and observations, not the bot).
+pub struct RecordedActions<'a> {
+    actions: &'a [u8],
+    k: usize,
+}
+
+impl<'a> RecordedActions<'a> {
+    pub fn new(actions: &'a [u8]) -> Self {
+        RecordedActions { actions, k: 0 }
+    }
+}
+
+impl ActionSource for RecordedActions<'_> {
+    fn next_action(&mut self, _env: &BabyAiEnv, _last: Option<Action>) -> Result<Action, String> {
+        let a = *self
+            .actions
+            .get(self.k)
+            .ok_or("the record has no more actions")?;
+        self.k += 1;
+        Action::from_index(a).ok_or_else(|| format!("action {a} is not 0..6"))
+    }
+}
+
+/// Summary of one successful replay.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayOk {
+    pub steps: usize,
+    pub success: bool,
+}
+
+fn image_hasher(img: &Image, h: &mut Sha256) {
+    h.update(img);
+}
+
+/// Checks one record. `Err(Divergence)` is the first mismatch.
+pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk, Divergence> {
+    let mut env = rec
+        .build()
+        .map_err(|e| div(0, "record", "a valid start state", e))?;
+    // Description matches against the start state, in pre-order.
+    let recorded = snapshot::descs_preorder(&rec.instr);
+    for (k, (r, d)) in recorded.iter().zip(&env.instr.descs).enumerate() {
+        if let Some(m) = &r.matches {
+            let got: Vec<[i32; 2]> = d.obj_poss.iter().map(|p| [p.x, p.y]).collect();
+            if *m != got {
+                return Err(div(0, &format!("instr desc #{k} matches"), m, got));
+            }
+        }
+    }
+    if env.mission != rec.mission {
+        return Err(div(0, "mission", &rec.mission, &env.mission));
+    }
+    if env.world.max_steps != rec.max_steps {
+        return Err(div(0, "max_steps", rec.max_steps, env.world.max_steps));
+    }
+    let leaves = env.instr.spec.num_leaves();
+    if leaves != rec.num_subgoal_instrs {
+        return Err(div(0, "num_subgoal_instrs", rec.num_subgoal_instrs, leaves));
+    }
+    let obs0 = env.obs();
+    if let Some(img) = &rec.init.obs.image {
+        let exp = image_from_rec(img).map_err(|e| div(0, "init.obs.image", "7x7x3", e))?;
+        if exp != obs0 {
+            return Err(image_div(0, "init.obs.image", &exp, &obs0));
+        }
+    }
+    let mut hasher = Sha256::new();
+    image_hasher(&obs0, &mut hasher);
+
+    let mut last = None;
+    let mut actions = Vec::new();
+    let mut rewards_nonzero = Vec::new();
+    let mut result = None;
+    let max = rec.actions.len().max(1) + 10_000;
+    for t in 1..=max {
+        let a = src
+            .next_action(&env, last)
+            .map_err(|e| div(t, "action", rec.actions.get(t - 1), format!("error: {e}")))?;
+        if let Some(&exp) = rec.actions.get(t - 1) {
+            if exp != a.index() {
+                let got = format!("{} ({})", a.index(), a.name());
+                let mut d = div(t, "action", exp, got);
+                if let Some(s) = rec.steps.as_ref().and_then(|s| s.get(t - 1)) {
+                    if let (Some(es), Some(gs)) = (&s.bot_stack, src.stack(&env)) {
+                        d.expected = format!("{} (bot_stack {es})", d.expected);
+                        d.got = format!("{} (bot_stack {gs})", d.got);
+                    }
+                }
+                return Err(d);
+            }
+        } else {
+            return Err(div(t, "action", "end of episode", a.index()));
+        }
+        let r = env.step(a);
+        last = Some(a);
+        actions.push(a.index());
+        if r.reward != 0.0 {
+            rewards_nonzero.push((t as u32, r.reward));
+        }
+        let obs = env.obs();
+        image_hasher(&obs, &mut hasher);
+        if let Some(s) = rec.steps.as_ref().and_then(|s| s.get(t - 1)) {
+            if s.t != env.world.step_count {
+                return Err(div(t, "t", s.t, env.world.step_count));
+            }
+            if s.reward.to_bits() != r.reward.to_bits() {
+                return Err(div(t, "reward", s.reward, r.reward));
+            }
+            if s.terminated != r.terminated {
+                return Err(div(t, "terminated", s.terminated, r.terminated));
+            }
+            if s.truncated != r.truncated {
+                return Err(div(t, "truncated", s.truncated, r.truncated));
+            }
+            let pos = [env.world.agent_pos.x, env.world.agent_pos.y];
+            if s.agent_pos != pos {
+                return Err(div(t, "agent_pos", s.agent_pos, pos));
+            }
+            if s.agent_dir != env.world.agent_dir {
+                return Err(div(t, "agent_dir", s.agent_dir, env.world.agent_dir));
+            }
+            if !carry_eq(&s.carrying, &carry_to_rec(&env.world)) {
+                return Err(div(t, "carrying", &s.carrying, carry_to_rec(&env.world)));
+            }
+            let exp = image_from_rec(&s.image).map_err(|e| div(t, "image", "7x7x3", e))?;
+            if exp != obs {
+                return Err(image_div(t, "image", &exp, &obs));
+            }
+        }
+        if r.terminated || r.truncated {
+            result = Some((t, r));
+            break;
+        }
+    }
+    let Some((steps, r)) = result else {
+        return Err(div(max, "episode", "termination", "still running"));
+    };
+    if actions.len() != rec.actions.len() {
+        return Err(div(steps, "num_steps", rec.actions.len(), actions.len()));
+    }
+    if let Some(f) = &rec.final_state {
+        let pos = [env.world.agent_pos.x, env.world.agent_pos.y];
+        let got = (
+            env.world.step_count,
+            r.reward.to_bits(),
+            r.terminated,
+            r.truncated,
+            pos,
+            env.world.agent_dir,
+        );
+        let exp = (
+            f.t,
+            f.reward.to_bits(),
+            f.terminated,
+            f.truncated,
+            f.agent_pos,
+            f.agent_dir,
+        );
+        if got != exp {
+            return Err(div(
+                steps,
+                "final (t, reward, terminated, truncated, agent_pos, agent_dir)",
+                (f.t, f.reward, f.terminated, f.truncated, f.agent_pos, f.agent_dir),
+                (got.0, r.reward, got.2, got.3, got.4, got.5),
+            ));
+        }
+        if !carry_eq(&f.carrying, &carry_to_rec(&env.world)) {
+            return Err(div(
+                steps,
+                "final.carrying",
+                &f.carrying,
+                carry_to_rec(&env.world),
+            ));
+        }
+    }
+    if let Some(rn) = &rec.rewards_nonzero {
+        if *rn != rewards_nonzero {
+            return Err(div(steps, "rewards_nonzero", rn, rewards_nonzero));
+        }
+    }
+    if let Some(h) = &rec.obs_images_sha256 {
+        let got = hex_lower(&hasher.finalize());
+        if *h != got {
+            return Err(div(
+                steps,
+                "obs_images_sha256 (all observation images)",
+                h,
+                got,
+            ));
+        }
+    }
+    Ok(ReplayOk {
+        steps,
+        success: r.reward > 0.0,
+    })
+}
+
+fn carry_eq(a: &Option<CarryRec>, b: &Option<CarryRec>) -> bool {
+    match (a, b) {
+        (None, None) => true,
+        (Some(x), Some(y)) => x.typ == y.typ && x.color == y.color,
+        _ => false,
+    }
+}
+
+fn image_div(step: usize, field: &str, exp: &Image, got: &Image) -> Divergence {
+    let k = (0..147).find(|&k| exp[k] != got[k]).unwrap_or(0) / 3;
+    let (vx, vy) = (k / 7, k % 7);
+    div(
+        step,
+        &format!("{field}[{vx}][{vy}]"),
+        &exp[k * 3..k * 3 + 3],
+        &got[k * 3..k * 3 + 3],
+    )
+}
+
+/// Lower-case hex.
+pub fn hex_lower(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
