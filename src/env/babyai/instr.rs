@@ -652,3 +652,130 @@ impl fmt::Display for InstrSpec {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::babyai::env::BabyAiEnv;
+    use crate::env::grid::WorldObj;
+
+    /// One 8x8 room, the agent at (3, 3) facing right, a red ball at (5, 3), two blue keys.
+    fn world() -> (MiniGrid, RoomLayout) {
+        let layout = RoomLayout::new(8, 1, 1);
+        let mut w = MiniGrid::new(8, 8);
+        w.grid.wall_rect(0, 0, 8, 8);
+        w.agent_pos = Pos::new(3, 3);
+        w.agent_dir = 0;
+        for (t, c, p) in [
+            (ObjType::Ball, Color::Red, Pos::new(5, 3)),
+            (ObjType::Key, Color::Blue, Pos::new(1, 1)),
+            (ObjType::Key, Color::Blue, Pos::new(6, 6)),
+        ] {
+            let id = w.new_obj(WorldObj::new(t, c));
+            w.put_obj(id, p);
+        }
+        (w, layout)
+    }
+
+    fn d(t: ObjType, c: Option<Color>, l: Option<Loc>) -> DescSpec {
+        DescSpec::new(Some(t), c, l)
+    }
+
+    #[test]
+    fn surfaces_use_articles_by_match_count_and_location_phrases() {
+        let (w, layout) = world();
+        let spec = InstrSpec::Before(
+            Box::new(InstrSpec::GoTo(d(ObjType::Ball, Some(Color::Red), None))),
+            Box::new(InstrSpec::And(
+                Box::new(InstrSpec::Pickup(d(ObjType::Key, Some(Color::Blue), None))),
+                Box::new(InstrSpec::Pickup(d(ObjType::Key, None, Some(Loc::Right)))),
+            )),
+        );
+        let env = BabyAiEnv::start(w, layout, spec, None);
+        assert_eq!(
+            env.mission,
+            "go to the red ball, then pick up a blue key and pick up the key on your right"
+        );
+        // Right of an agent facing +x is +y: only the key at (6, 6).
+        assert_eq!(env.instr.descs[2].obj_poss, vec![Pos::new(6, 6)]);
+        assert_eq!(env.world.max_steps, 3 * 64);
+    }
+
+    #[test]
+    fn goto_succeeds_on_any_action_facing_the_target() {
+        let (w, layout) = world();
+        let spec = InstrSpec::GoTo(d(ObjType::Ball, Some(Color::Red), None));
+        let mut env = BabyAiEnv::start(w, layout, spec, None);
+        assert_eq!(env.step(Action::Forward).status, Status::Success);
+        assert_eq!(env.world.step_count, 1);
+        assert_eq!(env.step(Action::Done).reward, 1.0 - 0.9 * (2.0 / 64.0));
+    }
+
+    #[test]
+    fn before_checks_the_second_part_on_the_same_step() {
+        let (w, layout) = world();
+        // Both parts are satisfied by facing the ball: one step completes the sequence.
+        let g = InstrSpec::GoTo(d(ObjType::Ball, Some(Color::Red), None));
+        let spec = InstrSpec::Before(Box::new(g.clone()), Box::new(g));
+        let mut env = BabyAiEnv::start(w, layout, spec, None);
+        let r = env.step(Action::Forward);
+        assert!(r.terminated && r.reward > 0.0);
+    }
+
+    #[test]
+    fn after_does_the_second_part_first() {
+        let (w, layout) = world();
+        let a = InstrSpec::GoTo(d(ObjType::Ball, Some(Color::Red), None));
+        let b = InstrSpec::Pickup(d(ObjType::Ball, Some(Color::Red), None));
+        let spec = InstrSpec::After(Box::new(a), Box::new(b));
+        let mut env = BabyAiEnv::start(w, layout, spec, None);
+        assert_eq!(env.mission, "go to the red ball after you pick up the red ball");
+        // Facing the ball does not count: the pickup must come first.
+        assert_eq!(env.step(Action::Forward).status, Status::Continue);
+        assert_eq!(env.instr.seq_status(), vec![[Status::NotRun, Status::Continue]]);
+        // After the pickup, the ball's old position still counts for GoTo (obj_poss is only
+        // refreshed after drops), so the same step completes the sequence.
+        let r = env.step(Action::Pickup);
+        assert_eq!(r.status, Status::Success);
+    }
+
+    #[test]
+    fn putnext_needs_a_drop_next_to_a_fixed_object() {
+        let (w, layout) = world();
+        let spec = InstrSpec::PutNext {
+            mv: d(ObjType::Ball, Some(Color::Red), None),
+            fixed: d(ObjType::Key, None, Some(Loc::Right)),
+        };
+        let mut env = BabyAiEnv::start(w, layout, spec, None);
+        assert_eq!(env.world.max_steps, 128);
+        env.step(Action::Forward);
+        env.step(Action::Pickup);
+        assert!(env.world.carrying.is_some());
+        // Walk to (5, 5) facing down so that the drop lands at (5, 6), next to the key at (6, 6).
+        for a in [Action::Forward, Action::Right, Action::Forward, Action::Forward] {
+            assert_eq!(env.step(a).status, Status::Continue);
+        }
+        assert_eq!(env.world.agent_pos, Pos::new(5, 5));
+        assert_eq!(env.step(Action::Drop).status, Status::Success);
+    }
+
+    #[test]
+    fn validation_rejects_keys_that_open_locked_doors() {
+        let (w, layout) = world();
+        let mut i = Instr::new(InstrSpec::GoTo(d(ObjType::Key, Some(Color::Blue), None)));
+        assert!(i.validate(&w, &layout, Some(&[Color::Blue])).is_err());
+        assert!(i.validate(&w, &layout, Some(&[Color::Red])).is_ok());
+        assert!(i.validate(&w, &layout, None).is_ok());
+    }
+
+    #[test]
+    fn spec_checks_refuse_malformed_trees() {
+        let door = d(ObjType::Door, None, None);
+        assert!(InstrSpec::Pickup(door).check().is_err());
+        assert!(InstrSpec::Open(d(ObjType::Ball, None, None)).check().is_err());
+        let g = InstrSpec::GoTo(door);
+        let seq = InstrSpec::Before(Box::new(g.clone()), Box::new(g.clone()));
+        assert!(InstrSpec::And(Box::new(seq.clone()), Box::new(g)).check().is_err());
+        assert!(seq.check().is_ok());
+    }
+}

@@ -13,12 +13,8 @@ use std::path::{Path, PathBuf};
 /// An error in a snapshot file, with the file and (1-based) line.
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {err}")]
+    Io { path: PathBuf, err: std::io::Error },
     #[error("{path}:{line}: {msg}")]
     Invalid {
         path: PathBuf,
@@ -205,9 +201,9 @@ fn is_gzip(path: &Path, head: &[u8]) -> bool {
 /// Blank lines are skipped. The first malformed line (bad JSON, missing field, truncated gzip)
 /// is an error naming the file and line.
 pub fn read_records(path: &Path) -> Result<Vec<Located>, SnapshotError> {
-    let io = |source| SnapshotError::Io {
+    let io = |err| SnapshotError::Io {
         path: path.to_path_buf(),
-        source,
+        err,
     };
     let bytes = std::fs::read(path).map_err(io)?;
     let text: String = if is_gzip(path, &bytes) {

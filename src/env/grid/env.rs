@@ -279,3 +279,162 @@ pub fn process_vis(opaque: &[bool; 49]) -> [bool; 49] {
     }
     mask
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::grid::{Color, DoorState};
+    use proptest::prelude::*;
+
+    /// A 7x7 room with walls around it and the agent at (3, 3) facing right.
+    fn room() -> MiniGrid {
+        let mut w = MiniGrid::new(7, 7);
+        w.grid.wall_rect(0, 0, 7, 7);
+        w.agent_pos = Pos::new(3, 3);
+        w.agent_dir = 0;
+        w.max_steps = 100;
+        w
+    }
+
+    fn add(w: &mut MiniGrid, obj: WorldObj, p: Pos) -> ObjId {
+        let id = w.new_obj(obj);
+        w.put_obj(id, p);
+        id
+    }
+
+    #[test]
+    fn turning_wraps_and_forward_is_blocked_by_objects() {
+        let mut w = room();
+        w.step_base(Action::Left);
+        assert_eq!(w.agent_dir, 3);
+        w.step_base(Action::Right);
+        w.step_base(Action::Right);
+        assert_eq!(w.agent_dir, 1);
+        w.agent_dir = 0;
+        add(&mut w, WorldObj::new(ObjType::Ball, Color::Red), Pos::new(4, 3));
+        w.step_base(Action::Forward);
+        assert_eq!(w.agent_pos, Pos::new(3, 3), "a ball blocks the way");
+        assert_eq!(w.step_count, 4);
+    }
+
+    #[test]
+    fn pickup_drop_rules() {
+        let mut w = room();
+        let ball = add(&mut w, WorldObj::new(ObjType::Ball, Color::Red), Pos::new(4, 3));
+        w.step_base(Action::Pickup);
+        assert_eq!(w.carrying, Some(ball));
+        assert_eq!(w.obj(ball).cur_pos, Pos::NOWHERE);
+        assert_eq!(w.grid.get(Pos::new(4, 3)), Cell::Empty);
+        // A second object cannot be picked up while carrying.
+        let key = add(&mut w, WorldObj::new(ObjType::Key, Color::Blue), Pos::new(4, 3));
+        w.step_base(Action::Pickup);
+        assert_eq!(w.carrying, Some(ball));
+        // Cannot drop onto an occupied cell, nor onto an open door.
+        w.step_base(Action::Drop);
+        assert_eq!(w.carrying, Some(ball));
+        w.grid.set(Pos::new(4, 3), Cell::Empty);
+        let door = add(&mut w, WorldObj::door(Color::Green, DoorState::Open), Pos::new(4, 3));
+        w.step_base(Action::Drop);
+        assert_eq!(w.carrying, Some(ball));
+        w.grid.set(Pos::new(4, 3), Cell::Empty);
+        w.step_base(Action::Drop);
+        assert_eq!(w.carrying, None);
+        assert_eq!(w.obj(ball).cur_pos, Pos::new(4, 3));
+        let _ = (key, door);
+    }
+
+    #[test]
+    fn locked_door_needs_the_same_colour_key_and_opens_in_one_toggle() {
+        let mut w = room();
+        let door = add(&mut w, WorldObj::door(Color::Red, DoorState::Locked), Pos::new(4, 3));
+        w.step_base(Action::Toggle);
+        assert!(w.obj(door).is_locked, "no key: nothing happens");
+        let blue = w.new_obj(WorldObj::new(ObjType::Key, Color::Blue));
+        w.carrying = Some(blue);
+        w.step_base(Action::Toggle);
+        assert!(w.obj(door).is_locked, "wrong colour: nothing happens");
+        let red = w.new_obj(WorldObj::new(ObjType::Key, Color::Red));
+        w.carrying = Some(red);
+        w.step_base(Action::Toggle);
+        assert!(!w.obj(door).is_locked && w.obj(door).is_open);
+        assert_eq!(w.carrying, Some(red), "the key stays carried");
+        w.step_base(Action::Toggle);
+        assert!(!w.obj(door).is_open, "an unlocked door toggles closed");
+    }
+
+    #[test]
+    fn toggling_a_box_removes_it() {
+        let mut w = room();
+        add(&mut w, WorldObj::new(ObjType::Box, Color::Purple), Pos::new(4, 3));
+        w.step_base(Action::Toggle);
+        assert_eq!(w.grid.get(Pos::new(4, 3)), Cell::Empty);
+    }
+
+    #[test]
+    fn truncation_at_max_steps() {
+        let mut w = room();
+        w.max_steps = 2;
+        assert!(!w.step_base(Action::Done).truncated);
+        assert!(w.step_base(Action::Done).truncated);
+    }
+
+    #[test]
+    fn observation_layout_carried_object_and_walls() {
+        let mut w = room();
+        // Facing right from (3,3): view cell (3, 5) is the front cell (4, 3).
+        add(&mut w, WorldObj::new(ObjType::Ball, Color::Yellow), Pos::new(4, 3));
+        let img = w.gen_obs();
+        let at = |vx: usize, vy: usize| &img[(vx * 7 + vy) * 3..(vx * 7 + vy) * 3 + 3];
+        assert_eq!(at(3, 5), &[6, 4, 0]);
+        assert_eq!(at(3, 6), &EMPTY_ENC, "empty-handed agent cell");
+        // The east wall is at x = 6, three cells ahead: view row vy = 3.
+        assert_eq!(at(3, 3), &WALL_ENC);
+        // Beyond the wall nothing is visible.
+        assert_eq!(at(3, 2), &[0, 0, 0]);
+        w.step_base(Action::Pickup);
+        let img = w.gen_obs();
+        assert_eq!(&img[(3 * 7 + 6) * 3..(3 * 7 + 6) * 3 + 3], &[6, 4, 0]);
+    }
+
+    #[test]
+    fn process_vis_closed_door_blocks_sight_but_is_visible() {
+        // A wall row across the view at vy = 4 with a closed door in the middle.
+        let mut opaque = [false; 49];
+        for i in 0..7 {
+            opaque[i * 7 + 4] = true;
+        }
+        let mask = process_vis(&opaque);
+        for i in 0..7 {
+            assert!(mask[i * 7 + 4], "the wall row itself is visible");
+            for j in 0..4 {
+                assert!(!mask[i * 7 + j], "nothing behind the wall ({i}, {j})");
+            }
+        }
+        // Open the middle: sight spreads through it upwards and diagonally.
+        opaque[3 * 7 + 4] = false;
+        let mask = process_vis(&opaque);
+        assert!(mask[3 * 7 + 3] && mask[2 * 7 + 3] && mask[4 * 7 + 3]);
+        assert!(mask[0 * 7 + 3], "rows spread sideways as far as transparent cells reach");
+    }
+
+    proptest! {
+        /// Random actions never move the agent into a wall or out of the grid, and the carried
+        /// object is always off the grid.
+        #[test]
+        fn random_rollouts_stay_legal(actions in proptest::collection::vec(0u8..7, 1..200)) {
+            let mut w = room();
+            add(&mut w, WorldObj::new(ObjType::Ball, Color::Red), Pos::new(1, 1));
+            add(&mut w, WorldObj::new(ObjType::Box, Color::Blue), Pos::new(5, 5));
+            add(&mut w, WorldObj::new(ObjType::Key, Color::Grey), Pos::new(2, 4));
+            w.max_steps = 1000;
+            for a in actions {
+                w.step_base(Action::from_index(a).unwrap());
+                prop_assert!(w.grid.in_bounds(w.agent_pos));
+                prop_assert!(w.cell_can_overlap(w.grid.get(w.agent_pos)));
+                if let Some(c) = w.carrying {
+                    prop_assert_eq!(w.obj(c).cur_pos, Pos::NOWHERE);
+                }
+            }
+        }
+    }
+}

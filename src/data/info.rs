@@ -1,0 +1,453 @@
+//! Dataset statistics: [`DatasetInfo::compute`] summarises a [`Dataset`] (lengths, success,
+//! actions, instructions and their templates) for a text report ([`Display`](std::fmt::Display))
+//! or JSON ([`Serialize`]).
+
+use std::collections::HashMap;
+use std::fmt;
+
+use serde::Serialize;
+
+use super::dataset::Dataset;
+use super::episode::{ACTION_NAMES, NUM_ACTIONS};
+
+/// How many templates the report keeps.
+pub const TOP_TEMPLATES: usize = 20;
+
+/// About how many bins the length histogram has (at most this many).
+pub const LENGTH_BINS: usize = 10;
+
+/// The connectives counted by [`DatasetInfo`], as they appear in BabyAI missions.
+pub const CONNECTIVES: [&str; 3] = [", then", " after you ", " and "];
+
+/// Summary statistics of a dataset.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetInfo {
+    /// The dataset directory.
+    pub dir: String,
+    /// Level of every episode.
+    pub level: String,
+    /// What produced the demonstrations.
+    pub generator: String,
+    /// Hex SHA-256 of the data file (as the manifest records it).
+    pub data_sha256: String,
+    /// Number of episodes.
+    pub episodes: usize,
+    /// Number of steps over all episodes.
+    pub steps: usize,
+    /// Number of successful episodes.
+    pub successes: usize,
+    /// `successes / episodes` (0 for an empty dataset).
+    pub success_rate: f64,
+    /// Number of distinct level seeds.
+    pub distinct_seeds: u64,
+    /// Evaluation seed range `[start, end)` from the manifest's policy.
+    pub eval_seeds: [u64; 2],
+    /// Episode length distribution.
+    pub length: LengthStats,
+    /// Number of distinct instructions.
+    pub distinct_instructions: usize,
+    /// Number of distinct instruction templates.
+    pub distinct_templates: usize,
+    /// The most frequent templates (at most [`TOP_TEMPLATES`]), most frequent first.
+    pub templates: Vec<TemplateCount>,
+    /// Count of each action over all steps, in action order.
+    pub actions: Vec<ActionCount>,
+    /// Counts of each of [`CONNECTIVES`].
+    pub connectives: Vec<ConnectiveCount>,
+}
+
+/// Distribution of episode lengths (steps). Quantiles interpolate linearly between order
+/// statistics (NumPy's default); all fields are 0 for an empty dataset.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LengthStats {
+    /// Shortest episode.
+    pub min: usize,
+    /// 10th percentile.
+    pub p10: f64,
+    /// Median.
+    pub median: f64,
+    /// Mean.
+    pub mean: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// Longest episode.
+    pub max: usize,
+    /// Equal-width bins covering `min..=max`.
+    pub histogram: Vec<LengthBin>,
+}
+
+/// One histogram bin: episodes with `lo <= length <= hi`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct LengthBin {
+    /// Smallest length in the bin.
+    pub lo: usize,
+    /// Largest length in the bin (inclusive).
+    pub hi: usize,
+    /// Episodes in the bin.
+    pub count: usize,
+}
+
+/// An instruction template and the number of episodes whose instruction has it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct TemplateCount {
+    /// The template, e.g. `"go to OBJ, then pick up OBJ"`.
+    pub template: String,
+    /// Episodes.
+    pub count: usize,
+}
+
+/// How often one action was taken.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ActionCount {
+    /// Action id.
+    pub action: u8,
+    /// MiniGrid name.
+    pub name: &'static str,
+    /// Steps taking this action.
+    pub count: usize,
+    /// `count / steps`.
+    pub fraction: f64,
+}
+
+/// How often a connective occurs in the instructions.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ConnectiveCount {
+    /// The connective, e.g. `", then"`.
+    pub connective: &'static str,
+    /// Episodes whose instruction contains it.
+    pub episodes: usize,
+    /// Occurrences over all episodes' instructions.
+    pub occurrences: usize,
+}
+
+impl DatasetInfo {
+    /// Computes the statistics of `ds`.
+    pub fn compute(ds: &Dataset) -> DatasetInfo {
+        let m = ds.manifest();
+        let episodes = ds.len_episodes();
+        let steps = ds.len_steps();
+        let successes = ds.successes().iter().filter(|&&s| s).count();
+
+        let lengths: Vec<usize> = ds
+            .episode_offsets()
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .collect();
+
+        let mut action_counts = [0usize; NUM_ACTIONS];
+        for &a in ds.actions() {
+            if let Some(c) = action_counts.get_mut(usize::from(a)) {
+                *c += 1;
+            }
+        }
+
+        let instructions = ds.instructions();
+        let mut templates: HashMap<String, usize> = HashMap::new();
+        let mut connectives: Vec<ConnectiveCount> = CONNECTIVES
+            .iter()
+            .map(|&c| ConnectiveCount {
+                connective: c,
+                episodes: 0,
+                occurrences: 0,
+            })
+            .collect();
+        for &(text, count) in &instructions {
+            *templates.entry(instruction_template(text)).or_default() += count;
+            for c in &mut connectives {
+                let k = text.matches(c.connective).count();
+                if k > 0 {
+                    c.episodes += count;
+                    c.occurrences += k * count;
+                }
+            }
+        }
+        let distinct_templates = templates.len();
+        let mut templates: Vec<TemplateCount> = templates
+            .into_iter()
+            .map(|(template, count)| TemplateCount { template, count })
+            .collect();
+        templates.sort_unstable_by(|a, b| b.count.cmp(&a.count).then(a.template.cmp(&b.template)));
+        templates.truncate(TOP_TEMPLATES);
+
+        DatasetInfo {
+            dir: ds.dir().display().to_string(),
+            level: m.level.clone(),
+            generator: m.generator.clone(),
+            data_sha256: m.data_sha256.clone(),
+            episodes,
+            steps,
+            successes,
+            success_rate: ratio(successes, episodes),
+            distinct_seeds: m.seeds.count,
+            eval_seeds: [m.eval_seed_policy.start, m.eval_seed_policy.end],
+            length: LengthStats::compute(lengths),
+            distinct_instructions: instructions.len(),
+            distinct_templates,
+            templates,
+            actions: action_counts
+                .iter()
+                .enumerate()
+                .map(|(i, &count)| ActionCount {
+                    action: i as u8,
+                    name: ACTION_NAMES[i],
+                    count,
+                    fraction: ratio(count, steps),
+                })
+                .collect(),
+            connectives,
+        }
+    }
+}
+
+fn ratio(a: usize, b: usize) -> f64 {
+    if b == 0 {
+        0.0
+    } else {
+        a as f64 / b as f64
+    }
+}
+
+impl LengthStats {
+    /// Statistics of `lengths` (any order).
+    pub fn compute(mut lengths: Vec<usize>) -> LengthStats {
+        lengths.sort_unstable();
+        let (Some(&min), Some(&max)) = (lengths.first(), lengths.last()) else {
+            return LengthStats {
+                min: 0,
+                p10: 0.0,
+                median: 0.0,
+                mean: 0.0,
+                p90: 0.0,
+                max: 0,
+                histogram: Vec::new(),
+            };
+        };
+        let span = max - min + 1;
+        let width = span.div_ceil(LENGTH_BINS).max(1);
+        let bins = span.div_ceil(width);
+        let mut histogram: Vec<LengthBin> = (0..bins)
+            .map(|k| LengthBin {
+                lo: min + k * width,
+                hi: (min + (k + 1) * width - 1).min(max),
+                count: 0,
+            })
+            .collect();
+        for &l in &lengths {
+            if let Some(b) = histogram.get_mut((l - min) / width) {
+                b.count += 1;
+            }
+        }
+        LengthStats {
+            min,
+            p10: quantile(&lengths, 0.1),
+            median: quantile(&lengths, 0.5),
+            mean: lengths.iter().sum::<usize>() as f64 / lengths.len() as f64,
+            p90: quantile(&lengths, 0.9),
+            max,
+            histogram,
+        }
+    }
+}
+
+/// The `q` quantile of non-empty `sorted`, interpolating linearly (NumPy's default).
+fn quantile(sorted: &[usize], q: f64) -> f64 {
+    let n = sorted.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let pos = q.clamp(0.0, 1.0) * (n - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = (lo + 1).min(n - 1);
+    let (a, b) = (sorted[lo] as f64, sorted[hi] as f64);
+    a + (pos - lo as f64) * (b - a)
+}
+
+const ARTICLES: [&str; 3] = ["the", "a", "an"];
+const COLOURS: [&str; 6] = ["red", "green", "blue", "purple", "yellow", "grey"];
+/// Object types; BabyAI says "object" when the type is unspecified.
+const OBJECTS: [&str; 5] = ["ball", "box", "key", "door", "object"];
+const LOCATIONS: [&[&str]; 4] = [
+    &["in", "front", "of", "you"],
+    &["behind", "you"],
+    &["on", "your", "left"],
+    &["on", "your", "right"],
+];
+
+/// The mission with each object phrase abstracted to `OBJ`: every
+/// `the|a [colour] (ball|box|key|door|object)[ in front of you| behind you| on your left| on your right]`
+/// becomes `OBJ` (punctuation after the phrase is kept).
+///
+/// `"go to the red ball, then pick up a blue key on your left"` becomes
+/// `"go to OBJ, then pick up OBJ"`.
+pub fn instruction_template(mission: &str) -> String {
+    let words: Vec<&str> = mission.split(' ').collect();
+    let mut out: Vec<String> = Vec::with_capacity(words.len());
+    let mut i = 0;
+    while i < words.len() {
+        match match_object(&words[i..]) {
+            Some((consumed, punct)) => {
+                out.push(format!("OBJ{punct}"));
+                i += consumed;
+            }
+            None => {
+                out.push(words[i].to_string());
+                i += 1;
+            }
+        }
+    }
+    out.join(" ")
+}
+
+/// Splits trailing ASCII punctuation off a word: `"ball,"` gives `("ball", ",")`.
+fn split_punct(w: &str) -> (&str, &str) {
+    let core = w.trim_end_matches(|c: char| c.is_ascii_punctuation());
+    (core, &w[core.len()..])
+}
+
+/// If `w` starts with an object phrase: the number of words it spans and its trailing
+/// punctuation.
+fn match_object<'a>(w: &[&'a str]) -> Option<(usize, &'a str)> {
+    if !ARTICLES.contains(w.first()?) {
+        return None;
+    }
+    let mut j = 1;
+    if w.get(j).is_some_and(|x| COLOURS.contains(x)) {
+        j += 1;
+    }
+    let (noun, punct) = split_punct(w.get(j)?);
+    if !OBJECTS.contains(&noun) {
+        return None;
+    }
+    j += 1;
+    if !punct.is_empty() {
+        return Some((j, punct));
+    }
+    let rest = w.get(j..).unwrap_or(&[]);
+    for loc in LOCATIONS {
+        if let Some(p) = match_words(rest, loc) {
+            return Some((j + loc.len(), p));
+        }
+    }
+    Some((j, ""))
+}
+
+/// Whether `w` starts with `pattern` (the last word may carry trailing punctuation, returned).
+fn match_words<'a>(w: &[&'a str], pattern: &[&str]) -> Option<&'a str> {
+    let (last, init) = pattern.split_last()?;
+    let words = w.get(..pattern.len())?;
+    if words.iter().zip(init).any(|(a, b)| a != b) {
+        return None;
+    }
+    let (core, punct) = split_punct(words.last()?);
+    (core == *last).then_some(punct)
+}
+
+/// Width of the histogram bars in the text report.
+const BAR: usize = 30;
+
+fn bar(count: usize, max: usize) -> String {
+    let n = if max == 0 {
+        0
+    } else {
+        (count * BAR).div_ceil(max)
+    };
+    "#".repeat(n)
+}
+
+impl fmt::Display for DatasetInfo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "Dataset {}", self.dir)?;
+        writeln!(f, "  {:<22}{}", "level", self.level)?;
+        writeln!(f, "  {:<22}{}", "generator", self.generator)?;
+        writeln!(f, "  {:<22}{}", "data sha256", self.data_sha256)?;
+        writeln!(f, "  {:<22}{}", "episodes", self.episodes)?;
+        writeln!(f, "  {:<22}{}", "steps", self.steps)?;
+        writeln!(
+            f,
+            "  {:<22}{} ({:.2}%)",
+            "successes",
+            self.successes,
+            100.0 * self.success_rate
+        )?;
+        writeln!(f, "  {:<22}{}", "distinct seeds", self.distinct_seeds)?;
+        writeln!(
+            f,
+            "  {:<22}{}..{}",
+            "evaluation seeds", self.eval_seeds[0], self.eval_seeds[1]
+        )?;
+        writeln!(f, "  {:<22}{}", "distinct instructions", self.distinct_instructions)?;
+        writeln!(f, "  {:<22}{}", "distinct templates", self.distinct_templates)?;
+
+        let l = &self.length;
+        writeln!(f)?;
+        writeln!(f, "Episode length (steps)")?;
+        writeln!(
+            f,
+            "  min {}  p10 {:.1}  median {:.1}  mean {:.1}  p90 {:.1}  max {}",
+            l.min, l.p10, l.median, l.mean, l.p90, l.max
+        )?;
+        let hmax = l.histogram.iter().map(|b| b.count).max().unwrap_or(0);
+        let w = l.max.to_string().len();
+        let cw = hmax.to_string().len();
+        for b in &l.histogram {
+            writeln!(
+                f,
+                "  {:>w$} - {:>w$}  {:>cw$}  {}",
+                b.lo,
+                b.hi,
+                b.count,
+                bar(b.count, hmax)
+            )?;
+        }
+
+        writeln!(f)?;
+        writeln!(f, "Actions")?;
+        let amax = self.actions.iter().map(|a| a.count).max().unwrap_or(0);
+        let cw = amax.to_string().len();
+        for a in &self.actions {
+            writeln!(
+                f,
+                "  {} {:<8} {:>cw$}  {:>6.2}%  {}",
+                a.action,
+                a.name,
+                a.count,
+                100.0 * a.fraction,
+                bar(a.count, amax)
+            )?;
+        }
+
+        writeln!(f)?;
+        writeln!(f, "Connectives")?;
+        for c in &self.connectives {
+            writeln!(
+                f,
+                "  {:<14}{:>8} episodes {:>8} occurrences",
+                format!("{:?}", c.connective),
+                c.episodes,
+                c.occurrences
+            )?;
+        }
+
+        writeln!(f)?;
+        writeln!(
+            f,
+            "Instruction templates (top {} of {})",
+            self.templates.len(),
+            self.distinct_templates
+        )?;
+        let cw = self
+            .templates
+            .first()
+            .map_or(1, |t| t.count.to_string().len());
+        for t in &self.templates {
+            writeln!(
+                f,
+                "  {:>cw$}  {:>6.2}%  {}",
+                t.count,
+                100.0 * ratio(t.count, self.episodes),
+                t.template
+            )?;
+        }
+        Ok(())
+    }
+}
