@@ -3,5 +3,6 @@
 //! The library holds everything that is not a front end: the BabyAI environment (`env`), datasets
 //! (`data`), and (in later modules) the model, trainer, evaluator and the explorer's session core.
 
+pub mod bench;
 pub mod data;
 pub mod env;

@@ -108,6 +108,23 @@ def dumps(obj) -> str:
     return json.dumps(obj, separators=(",", ":"), ensure_ascii=False)
 
 
+def open_gz_write(path: str):
+    """Text-mode gzip writer with a fixed header (mtime 0, no file name): reruns are byte-identical."""
+    raw = open(path, "wb")
+    gz = gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=9, mtime=0)
+    return _GzText(gz, raw)
+
+
+class _GzText(io.TextIOWrapper):
+    def __init__(self, gz, raw):
+        super().__init__(gz, encoding="utf-8", newline="\n")
+        self._raw = raw
+
+    def close(self):
+        super().close()
+        self._raw.close()
+
+
 def short_name(level: str) -> str:
     m = re.fullmatch(r"BabyAI-(.+)-v0", level)
     return m.group(1) if m else level
@@ -374,9 +391,9 @@ def run_episode(level: str, seed: int, kind: str, subset: str = ""):
         "kinds": sorted({lf["kind"] for lf in _leaf_jsons(rec["instr"])}),
         "has_loc": any(d.loc is not None for d in leaf_descs(instr)),
         "rejected": rejected,
-        "unlock": False,  # bot_stack reason Unlock/KeepKey or a toggle on a locked door
+        "unlock": False,  # an Open subgoal with reason Unlock or KeepKey on the bot stack
+        "toggle_locked": False,  # a toggle action facing a locked door
         "keepkey": False,
-        "toggle_locked": False,
         "unlock_carrying": False,  # Open found a locked door while carrying something
         "blocker": False,  # picked up a non-target object to clear a path
         "blocker_carrying": False,
@@ -430,7 +447,7 @@ def run_episode(level: str, seed: int, kind: str, subset: str = ""):
                 feats["explore"] = True
         fwd_cell = u.grid.get(*u.front_pos)
         if a == TOGGLE and fwd_cell is not None and fwd_cell.type == "door" and fwd_cell.is_locked:
-            feats["unlock"] = feats["toggle_locked"] = True
+            feats["toggle_locked"] = True
         if a == PICKUP and len(stack) >= 3:
             names = [type(sg).__name__ for sg in stack]
             below = stack[-2]
@@ -564,7 +581,7 @@ def _leaf_jsons(node):
 
 def cmd_snapshots(args):
     seeds = parse_seeds(args.seeds)
-    out = gzip.open(args.out, "wt", encoding="utf-8", compresslevel=9) if args.out and args.kind != "none" else None
+    out = open_gz_write(args.out) if args.out and args.kind != "none" else None
     fout = open(args.features_out, "w") if args.features_out else None
     subsets = {}
     if args.subsets:
@@ -575,6 +592,8 @@ def cmd_snapshots(args):
     for n, seed in enumerate(seeds):
         subset = subsets.get(str(seed), args.subset)
         rec, feats = run_episode(args.level, seed, kind, subset)
+        if args.subset_auto and kind == "detailed":
+            rec["subset"] = "detailed:" + "+".join(detailed_features(rec))
         outcomes[rec["outcome"]] = outcomes.get(rec["outcome"], 0) + 1
         if out:
             out.write(dumps(rec) + "\n")
@@ -660,9 +679,21 @@ def cmd_pick(args):
                 if c < args.per_feature:
                     gain += (1.0 / (1 + c)) * (1.0 + 10.0 / max(freq[k], 1))
             score = gain - f["num_steps"] / args.length_penalty
-            if best is None or score > best[0]:
+            if gain > 0 and (best is None or score > best[0]):
                 best = (score, sd)
         if best is None:
+            # every feature covered: fill with episodes spread over the episode-length
+            # distribution (quantiles of num_steps), so that typical episodes are included too
+            rest = [f for f in feats if f["seed"] not in chosen]
+            if not rest:
+                break
+            k = want - len(chosen)
+            for q in range(k):
+                f = rest[min(len(rest) - 1, int((q + 0.5) / k * len(rest)))]
+                if f["seed"] not in chosen:
+                    chosen.append(f["seed"])
+                    for kk in fs[f["seed"]]:
+                        covered[kk] = covered.get(kk, 0) + 1
             break
         chosen.append(best[1])
         for k in fs[best[1]]:
@@ -729,8 +760,8 @@ def cmd_resets(args):
     os.makedirs(args.out_dir, exist_ok=True)
     t0 = time.time()
     nfull = args.first
-    with gzip.open(os.path.join(args.out_dir, f"{short}.jsonl.gz"), "wt", encoding="utf-8", compresslevel=9) as out, gzip.open(
-        os.path.join(args.out_dir, f"{short}.first{nfull}.jsonl.gz"), "wt", encoding="utf-8", compresslevel=9
+    with open_gz_write(os.path.join(args.out_dir, f"{short}.jsonl.gz")) as out, open_gz_write(
+        os.path.join(args.out_dir, f"{short}.first{nfull}.jsonl.gz")
     ) as out_full:
         rej = 0
         for n, seed in enumerate(seeds):
@@ -802,11 +833,76 @@ def cmd_bad(args):
     good = dumps(base)
     write("invalid_json.jsonl", good + "\n" + good[: len(good) // 2] + "\n")
     # 7. truncated gzip stream: a valid .jsonl.gz cut to half its bytes
-    raw = gzip.compress((good + "\n").encode("utf-8"), compresslevel=9)
+    raw = gzip.compress((good + "\n").encode("utf-8"), compresslevel=9, mtime=0)
     path = os.path.join(args.out_dir, "truncated.jsonl.gz")
     with open(path, "wb") as fh:
         fh.write(raw[: len(raw) // 2])
     print(f"wrote {path} ({len(raw) // 2} of {len(raw)} bytes)")
+
+
+def detailed_features(r) -> list[str]:
+    """Features of one detailed record, computed from the record alone (bot_stack, grid_diff)."""
+    g = [[list(c) for c in col] for col in r["init"]["grid_enc"]]
+    tags = set()
+    tags.add("root:" + r["instr"]["kind"])
+    for lf in _leaf_jsons(r["instr"]):
+        tags.add("kind:" + lf["kind"])
+        for d in (lf.get("desc"), lf.get("move"), lf.get("fixed")):
+            if d and d["loc"]:
+                tags.add("loc")
+    if r["rejected_during_generation"]:
+        tags.add("rejected")
+    pos, dirn = r["init"]["agent_pos"], r["init"]["agent_dir"]
+    for s in r["steps"]:
+        st = s["bot_stack"]
+        for kind, datum, reason in st:
+            if kind == "Open" and reason in ("Unlock", "KeepKey"):
+                tags.add("stack:Open/" + reason)
+            if kind == "Close":
+                tags.add("stack:Close")
+            if kind == "Explore" or reason == "Explore":
+                tags.add("explore")
+        fx, fy = pos[0] + DIR_TO_VEC[dirn][0], pos[1] + DIR_TO_VEC[dirn][1]
+        before = g[fx][fy] if 0 <= fx < len(g) and 0 <= fy < len(g[0]) else None
+        for x, y, *e in s["grid_diff"]:
+            g[x][y] = e
+        after = g[fx][fy] if before is not None else None
+        a = s["action"]
+        if a == TOGGLE and before and before[0] == 4:
+            if before[2] == 2 and after[2] == 0:
+                tags.add("toggle:unlock")
+            elif before[2] == 1 and after[2] == 0:
+                tags.add("toggle:open")
+            elif before[2] == 0 and after[2] == 1:
+                tags.add("toggle:close")
+        if a == PICKUP and s["carrying"] and len(st) >= 3:
+            names = [e[0] for e in st]
+            if names[-1] == "Pickup" and names[-2] == "GoNextTo" and st[-2][1] and "pos" in st[-2][1] \
+                    and st[-2][2] is None and names[-3] == "Drop":
+                tags.add("blocker")
+                if len(st) >= 5 and names[-5] == "Pickup" and names[-4] == "GoNextTo" and "pos" in (st[-4][1] or {}):
+                    tags.add("blocker:carrying")
+        if a == DROP and s["grid_diff"]:
+            tags.add("drop")
+        pos, dirn = s["agent_pos"], s["agent_dir"]
+    if r["outcome"] != "success":
+        tags.add("outcome:" + r["outcome"])
+    return sorted(tags)
+
+
+def cmd_report(args):
+    for path in args.files:
+        recs = _read_jsonl_gz(path)
+        outc: dict[str, int] = {}
+        for r in recs:
+            outc[r["outcome"]] = outc.get(r["outcome"], 0) + 1
+        ns = [r["num_steps"] for r in recs]
+        print(f"{os.path.basename(path)}: {len(recs)} records, seeds {recs[0]['seed']}..{recs[-1]['seed']}, "
+              f"steps min/mean/max {min(ns)}/{sum(ns) / len(ns):.1f}/{max(ns)}, outcomes {outc}, "
+              f"{os.path.getsize(path)} bytes")
+        if "steps" in recs[0]:
+            for r in recs:
+                print(f"  seed {r['seed']:5d} {r['num_steps']:4d} steps  {' '.join(detailed_features(r))}  | {r['mission']}")
 
 
 def cmd_meta(args):
@@ -865,6 +961,8 @@ def main(argv=None):
     s.add_argument("--features-out")
     s.add_argument("--subset", default="", help="value of the informational 'subset' field")
     s.add_argument("--subsets", help="JSON {seed: subset} (from 'pick --subsets-out')")
+    s.add_argument("--subset-auto", action="store_true",
+                   help="detailed: subset = 'detailed:' + features computed from the record")
     s.add_argument("--progress", type=int, default=50)
     s.set_defaults(func=cmd_snapshots)
 
@@ -889,6 +987,10 @@ def main(argv=None):
     s.add_argument("--seed", type=int)
     s.add_argument("--out-dir", required=True)
     s.set_defaults(func=cmd_bad)
+
+    s = sub.add_parser("report", help="summaries / features of snapshot files (from the records alone)")
+    s.add_argument("files", nargs="+")
+    s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("meta", help="meta.json with constants and file counts")
     s.add_argument("--out", required=True)

@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
-use lcsd::env::babyai::replay::{check_record, RecordedActions};
+use lcsd::env::babyai::replay::{check_record, BotSource, RecordedActions};
 use lcsd::env::babyai::snapshot::{read_records, Located};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -53,12 +53,7 @@ struct Outcome {
 fn check_one(r: &Located, driver: Driver) -> Outcome {
     let res = match driver {
         Driver::Recorded => check_record(&r.record, &mut RecordedActions::new(&r.record.actions)),
-        Driver::Bot => Err(lcsd::env::babyai::replay::Divergence {
-            step: 0,
-            field: "driver".into(),
-            expected: "the expert bot".into(),
-            got: "not yet wired".into(),
-        }),
+        Driver::Bot => check_record(&r.record, &mut BotSource::default()),
     };
     let (ok, line) = match res {
         Ok(_) => (true, String::new()),

@@ -104,7 +104,8 @@ impl Dataset {
         // SAFETY: the map is read-only and the format's writers never modify a data file in
         // place (they rename a new file over it), so the mapped bytes do not change while mapped.
         // Everything read from the map is validated before use.
-        let mmap = unsafe { Mmap::map(&file) }.map_err(|e| DataError::io(&data_path, "mapping", e))?;
+        let mmap =
+            unsafe { Mmap::map(&file) }.map_err(|e| DataError::io(&data_path, "mapping", e))?;
         drop(file);
 
         let (layout, hash) = if verify_hash {
@@ -218,7 +219,9 @@ impl Dataset {
     }
 
     /// All episodes in order.
-    pub fn iter(&self) -> impl ExactSizeIterator<Item = EpisodeView<'_>> + DoubleEndedIterator + '_ {
+    pub fn iter(
+        &self,
+    ) -> impl ExactSizeIterator<Item = EpisodeView<'_>> + DoubleEndedIterator + '_ {
         (0..self.len_episodes()).map(move |i| self.episode(i))
     }
 
@@ -523,7 +526,9 @@ fn parse_layout(bytes: &[u8], path: &Path) -> Result<Layout, DataError> {
     let (eo_info, eo_r) = t.get(T_EPISODE_OFFSETS, &offs, &by_e1, is_e1)?;
     let (_, success_r) = t.get(T_EPISODE_SUCCESS, &[Dtype::U8, Dtype::BOOL], &by_e, is_e)?;
     let (_, max_steps_r) = t.get(T_EPISODE_MAX_STEPS, &[Dtype::U32], &by_e, is_e)?;
-    let (_, instructions) = t.get(T_INSTRUCTIONS, &u8s, "(L), L bytes of UTF-8", |s| s.len() == 1)?;
+    let (_, instructions) = t.get(T_INSTRUCTIONS, &u8s, "(L), L bytes of UTF-8", |s| {
+        s.len() == 1
+    })?;
     let (io_info, io_r) = t.get(T_INSTRUCTION_OFFSETS, &offs, &by_e1, is_e1)?;
 
     let episode_offsets = decode_offsets(
@@ -543,7 +548,12 @@ fn parse_layout(bytes: &[u8], path: &Path) -> Result<Layout, DataError> {
         path,
     )?;
     check_below(t.slice(&actions), NUM_ACTIONS as u8, T_ACTIONS, path)?;
-    check_below(t.slice(&directions), NUM_DIRECTIONS as u8, T_DIRECTIONS, path)?;
+    check_below(
+        t.slice(&directions),
+        NUM_DIRECTIONS as u8,
+        T_DIRECTIONS,
+        path,
+    )?;
     let success_bytes = t.slice(&success_r);
     check_below(success_bytes, 2, T_EPISODE_SUCCESS, path)?;
 

@@ -14,8 +14,9 @@ pub const NUM_ACTIONS: usize = 7;
 pub const NUM_DIRECTIONS: usize = 4;
 
 /// MiniGrid action names, indexed by action id.
-pub const ACTION_NAMES: [&str; NUM_ACTIONS] =
-    ["left", "right", "forward", "pickup", "drop", "toggle", "done"];
+pub const ACTION_NAMES: [&str; NUM_ACTIONS] = [
+    "left", "right", "forward", "pickup", "drop", "toggle", "done",
+];
 
 /// One expert demonstration: the observation recorded BEFORE each action (as the public BabyAI
 /// demos). `images`, `directions` and `actions` have the same length `T`, the number of steps.
@@ -147,7 +148,10 @@ mod tests {
         let images = as_images(&bytes).unwrap();
         assert_eq!(images.len(), 3);
         assert_eq!(images[1][0], (IMAGE_BYTES % 251) as u8);
-        assert_eq!(images[2][IMAGE_BYTES - 1], ((3 * IMAGE_BYTES - 1) % 251) as u8);
+        assert_eq!(
+            images[2][IMAGE_BYTES - 1],
+            ((3 * IMAGE_BYTES - 1) % 251) as u8
+        );
         assert_eq!(images_as_bytes(images), &bytes[..]);
         assert!(as_images(&bytes[..IMAGE_BYTES + 1]).is_none());
         assert_eq!(as_images(&[]).unwrap().len(), 0);

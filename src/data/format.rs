@@ -125,7 +125,7 @@ impl DatasetWriter {
             seeds: Vec::with_capacity(episodes),
             success: Vec::with_capacity(episodes),
             max_steps: Vec::with_capacity(episodes),
-            instructions: Vec::with_capacity(episodes * 48),
+            instructions: Vec::with_capacity(episodes.saturating_mul(48)),
             instruction_offsets,
         }
     }
@@ -274,11 +274,8 @@ impl DatasetWriter {
             sync_dir(dir)?;
         }
 
-        let le64 = |v: &[u64]| -> Vec<u8> {
-            v.iter()
-                .flat_map(|&x| (x as i64).to_le_bytes())
-                .collect()
-        };
+        let le64 =
+            |v: &[u64]| -> Vec<u8> { v.iter().flat_map(|&x| (x as i64).to_le_bytes()).collect() };
         let tensors: Vec<OutTensor<'_>> = vec![
             OutTensor::new(
                 T_OBSERVATIONS,
@@ -315,7 +312,12 @@ impl DatasetWriter {
                 T_EPISODE_MAX_STEPS,
                 Dtype::U32,
                 vec![e],
-                Cow::Owned(self.max_steps.iter().flat_map(|s| s.to_le_bytes()).collect()),
+                Cow::Owned(
+                    self.max_steps
+                        .iter()
+                        .flat_map(|s| s.to_le_bytes())
+                        .collect(),
+                ),
             ),
             OutTensor::new(
                 T_INSTRUCTIONS,
@@ -370,10 +372,11 @@ impl DatasetWriter {
             extra: self.meta.extra,
         };
         manifest.check(&manifest_path)?;
-        let json = serde_json::to_vec_pretty(&manifest).map_err(|source| DataError::ManifestJson {
-            path: manifest_path.clone(),
-            source,
-        })?;
+        let json =
+            serde_json::to_vec_pretty(&manifest).map_err(|source| DataError::ManifestJson {
+                path: manifest_path.clone(),
+                source,
+            })?;
         write_atomic(dir, &manifest_path, |w| {
             w.write_all(&json)
                 .and_then(|()| w.write_all(b"\n"))
@@ -431,7 +434,11 @@ impl<'a> OutTensor<'a> {
 /// Streams a safetensors file: 8-byte little-endian header length, JSON header padded with spaces
 /// to a multiple of 8, then the tensors in the order the safetensors crate uses (descending
 /// alignment, then name), so that 8-byte tensors are 8-byte aligned in a memory map.
-fn write_safetensors(w: &mut dyn Write, tensors: &[OutTensor<'_>], path: &Path) -> Result<(), DataError> {
+fn write_safetensors(
+    w: &mut dyn Write,
+    tensors: &[OutTensor<'_>],
+    path: &Path,
+) -> Result<(), DataError> {
     let mut order: Vec<&OutTensor<'_>> = tensors.iter().collect();
     order.sort_by(|a, b| b.dtype.cmp(&a.dtype).then(a.name.cmp(b.name)));
     let mut header = serde_json::Map::new();
@@ -532,7 +539,11 @@ fn write_atomic(
         bytes: 0,
     };
     body(&mut w)?;
-    let HashWriter { inner, hasher, bytes } = w;
+    let HashWriter {
+        inner,
+        hasher,
+        bytes,
+    } = w;
     let file: File = inner
         .into_inner()
         .map_err(|e| DataError::io(&tmp.path, "writing", e.into_error()))?;

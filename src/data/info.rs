@@ -375,8 +375,16 @@ impl fmt::Display for DatasetInfo {
             "  {:<22}{}..{}",
             "evaluation seeds", self.eval_seeds[0], self.eval_seeds[1]
         )?;
-        writeln!(f, "  {:<22}{}", "distinct instructions", self.distinct_instructions)?;
-        writeln!(f, "  {:<22}{}", "distinct templates", self.distinct_templates)?;
+        writeln!(
+            f,
+            "  {:<22}{}",
+            "distinct instructions", self.distinct_instructions
+        )?;
+        writeln!(
+            f,
+            "  {:<22}{}",
+            "distinct templates", self.distinct_templates
+        )?;
 
         let l = &self.length;
         writeln!(f)?;
@@ -449,5 +457,189 @@ impl fmt::Display for DatasetInfo {
             )?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{episode, write_sample, LEVEL};
+    use super::super::{write_dataset, DatasetMeta};
+    use super::*;
+
+    #[test]
+    fn templates_of_babyai_missions() {
+        let cases = [
+            (
+                "go to the red ball, then pick up a blue key on your left",
+                "go to OBJ, then pick up OBJ",
+            ),
+            (
+                "put the grey box next to a door after you open the yellow door",
+                "put OBJ next to OBJ after you open OBJ",
+            ),
+            (
+                "pick up a key and go to the purple ball behind you",
+                "pick up OBJ and go to OBJ",
+            ),
+            ("go to the red ball", "go to OBJ"),
+            ("open the door on your right", "open OBJ"),
+            ("go to a purple object in front of you", "go to OBJ"),
+            (
+                "pick up the green key behind you, then go to a box",
+                "pick up OBJ, then go to OBJ",
+            ),
+            (
+                "open a door on your left, then put the key in front of you next to a grey ball",
+                "open OBJ, then put OBJ next to OBJ",
+            ),
+            (
+                "put a ball next to the blue box and open the red door after you pick up a key on your right",
+                "put OBJ next to OBJ and open OBJ after you pick up OBJ",
+            ),
+            // Not object phrases: left alone.
+            ("go to the", "go to the"),
+            ("go to the red", "go to the red"),
+            ("turn on your left", "turn on your left"),
+            ("", ""),
+        ];
+        for (mission, template) in cases {
+            assert_eq!(instruction_template(mission), template, "{mission:?}");
+        }
+    }
+
+    #[test]
+    fn length_stats_exact() {
+        let s = LengthStats::compute((1..=100).rev().collect());
+        assert_eq!((s.min, s.max), (1, 100));
+        assert!((s.p10 - 10.9).abs() < 1e-9, "{}", s.p10);
+        assert!((s.median - 50.5).abs() < 1e-9);
+        assert!((s.mean - 50.5).abs() < 1e-9);
+        assert!((s.p90 - 90.1).abs() < 1e-9, "{}", s.p90);
+        assert_eq!(s.histogram.len(), 10);
+        assert!(s
+            .histogram
+            .iter()
+            .all(|b| b.count == 10 && b.hi - b.lo == 9));
+        assert_eq!((s.histogram[0].lo, s.histogram[9].hi), (1, 100));
+
+        // 23 distinct lengths: bins of width 3, the last one partial.
+        let s = LengthStats::compute((10..33).collect());
+        assert_eq!(s.histogram.len(), 8);
+        assert_eq!(
+            s.histogram[7],
+            LengthBin {
+                lo: 31,
+                hi: 32,
+                count: 2
+            }
+        );
+        assert_eq!(s.histogram.iter().map(|b| b.count).sum::<usize>(), 23);
+
+        let s = LengthStats::compute(vec![7, 7, 7]);
+        assert_eq!(
+            s.histogram,
+            vec![LengthBin {
+                lo: 7,
+                hi: 7,
+                count: 3
+            }]
+        );
+        assert_eq!((s.p10, s.median, s.p90), (7.0, 7.0, 7.0));
+    }
+
+    #[test]
+    fn info_of_synthetic_dataset() {
+        let d = tempfile::tempdir().unwrap();
+        write_sample(d.path());
+        let ds = Dataset::open(d.path()).unwrap();
+        let info = DatasetInfo::compute(&ds);
+        assert_eq!(info.level, "BabyAI-GoToSeq-v0");
+        assert_eq!(info.generator, "expert-bot");
+        assert_eq!((info.episodes, info.steps, info.successes), (5, 15, 3));
+        assert!((info.success_rate - 0.6).abs() < 1e-12);
+        assert_eq!(info.distinct_seeds, 5);
+        // Lengths 3, 5, 1, 4, 2.
+        let l = &info.length;
+        assert_eq!((l.min, l.max), (1, 5));
+        assert!((l.p10 - 1.4).abs() < 1e-9);
+        assert!((l.median - 3.0).abs() < 1e-9);
+        assert!((l.mean - 3.0).abs() < 1e-9);
+        assert!((l.p90 - 4.6).abs() < 1e-9);
+        assert_eq!(l.histogram.len(), 5);
+        assert!(l.histogram.iter().all(|b| b.count == 1 && b.lo == b.hi));
+        // Actions (ep + t) % 7.
+        let counts: Vec<usize> = info.actions.iter().map(|a| a.count).collect();
+        assert_eq!(counts, vec![1, 2, 3, 2, 3, 3, 1]);
+        let names: Vec<&str> = info.actions.iter().map(|a| a.name).collect();
+        assert_eq!(names, ACTION_NAMES);
+        assert!((info.actions[2].fraction - 0.2).abs() < 1e-12);
+        assert_eq!(info.distinct_instructions, 4);
+        assert_eq!(info.distinct_templates, 4);
+        let t: Vec<(&str, usize)> = info
+            .templates
+            .iter()
+            .map(|t| (t.template.as_str(), t.count))
+            .collect();
+        assert_eq!(
+            t,
+            vec![
+                ("go to OBJ, then pick up OBJ", 2),
+                ("aller à la boule rouge", 1),
+                ("pick up OBJ and go to OBJ", 1),
+                ("put OBJ next to OBJ after you open OBJ", 1),
+            ]
+        );
+        let c: Vec<(&str, usize, usize)> = info
+            .connectives
+            .iter()
+            .map(|c| (c.connective, c.episodes, c.occurrences))
+            .collect();
+        assert_eq!(
+            c,
+            vec![(", then", 2, 2), (" after you ", 1, 1), (" and ", 1, 1)]
+        );
+
+        let text = info.to_string();
+        for part in [
+            "level                 BabyAI-GoToSeq-v0",
+            "episodes              5",
+            "successes             3 (60.00%)",
+            "min 1  p10 1.4  median 3.0  mean 3.0  p90 4.6  max 5",
+            "2 forward  3   20.00%",
+            "go to OBJ, then pick up OBJ",
+            "\", then\"",
+        ] {
+            assert!(text.contains(part), "report lacks {part:?}:\n{text}");
+        }
+
+        let json = serde_json::to_value(&info).unwrap();
+        assert_eq!(json["episodes"], 5);
+        assert_eq!(json["length"]["histogram"][0]["count"], 1);
+        assert_eq!(json["actions"][6]["name"], "done");
+        assert_eq!(
+            json["templates"][0]["template"],
+            "go to OBJ, then pick up OBJ"
+        );
+    }
+
+    #[test]
+    fn templates_are_capped() {
+        let d = tempfile::tempdir().unwrap();
+        let eps: Vec<_> = (0..30)
+            .map(|i| {
+                episode(
+                    i,
+                    i as u64,
+                    &format!("say word{i} to the red ball"),
+                    1,
+                    true,
+                )
+            })
+            .collect();
+        write_dataset(d.path(), &DatasetMeta::new(LEVEL, "bot"), &eps).unwrap();
+        let info = DatasetInfo::compute(&Dataset::open(d.path()).unwrap());
+        assert_eq!(info.distinct_templates, 30);
+        assert_eq!(info.templates.len(), TOP_TEMPLATES);
+        assert_eq!(info.templates[0].template, "say word0 to OBJ");
     }
 }

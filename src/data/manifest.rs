@@ -349,18 +349,18 @@ mod tests {
     #[test]
     fn seed_set_compacts_runs() {
         let s = SeedSet::from_seeds([5, 3, 4, 10, 0, 1, 2, 4, 20, 21], "n");
-        assert_eq!(s.count, 8);
+        assert_eq!(s.count, 9);
         assert_eq!(s.ranges, vec![[0, 6], [20, 22]]);
         assert_eq!(s.explicit, vec![10]);
         assert!(s.contains(0) && s.contains(5) && s.contains(10) && s.contains(21));
         assert!(!s.contains(6) && !s.contains(22) && !s.contains(9));
-        assert_eq!(s.iter().collect::<Vec<_>>(), vec![0, 1, 2, 3, 4, 5, 10, 20, 21]);
-        assert_eq!(s.distinct_count(), 9);
-        // count counts distinct seeds: 0..=5, 10, 20, 21 = 9.
         assert_eq!(
-            SeedSet::from_seeds([5, 3, 4, 10, 0, 1, 2, 4, 20, 21], "").count,
-            9
+            s.iter().collect::<Vec<_>>(),
+            vec![0, 1, 2, 3, 4, 5, 10, 20, 21]
         );
+        // 0..=5, 10, 20, 21.
+        assert_eq!(s.distinct_count(), 9);
+        assert_eq!(s.note, "n");
         assert_eq!(s.first_in_range(7, 100), Some(10));
         assert_eq!(s.first_in_range(3, 4), Some(3));
         assert_eq!(s.first_in_range(6, 10), None);
@@ -372,10 +372,7 @@ mod tests {
         assert_eq!(s.count, 3);
         assert!(s.contains(u64::MAX) && s.contains(u64::MAX - 1) && s.contains(0));
         assert_eq!(s.distinct_count(), 3);
-        assert_eq!(
-            s.intervals(),
-            vec![[0, 0], [u64::MAX - 1, u64::MAX]]
-        );
+        assert_eq!(s.intervals(), vec![[0, 0], [u64::MAX - 1, u64::MAX]]);
         let empty = SeedSet::from_seeds([], "");
         assert_eq!(empty.count, 0);
         assert!(empty.intervals().is_empty());

@@ -16,6 +16,7 @@ mod dataset;
 mod episode;
 mod error;
 mod format;
+pub mod generate;
 mod info;
 mod manifest;
 
@@ -26,6 +27,7 @@ pub use dataset::Dataset;
 pub use episode::{as_images, images_as_bytes, Episode, EpisodeView, Image};
 pub use episode::{ACTION_NAMES, IMAGE_BYTES, NUM_ACTIONS, NUM_DIRECTIONS};
 pub use error::DataError;
+pub use generate::{demo_episode, generate_demos, FailedSeed, GenConfig, GenOutput};
 pub use format::{write_dataset, DatasetMeta, DatasetSummary, DatasetWriter};
 pub use format::{
     T_ACTIONS, T_DIRECTIONS, T_EPISODE_MAX_STEPS, T_EPISODE_OFFSETS, T_EPISODE_SEEDS,

@@ -37,6 +37,15 @@ fn div(step: usize, field: &str, expected: impl fmt::Debug, got: impl fmt::Debug
     }
 }
 
+fn div_s(step: usize, field: &str, expected: String, got: String) -> Divergence {
+    Divergence {
+        step,
+        field: field.to_string(),
+        expected,
+        got,
+    }
+}
+
 /// Chooses the next action: our expert bot, or the record's own actions.
 pub trait ActionSource {
     /// `last` is the action taken on the previous step (None at the start).
@@ -140,6 +149,11 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
         } else {
             return Err(div(t, "action", "end of episode", a.index()));
         }
+        let before = if rec.steps.is_some() {
+            env.world.encode_grid()
+        } else {
+            Vec::new()
+        };
         let r = env.step(a);
         last = Some(a);
         actions.push(a.index());
@@ -170,6 +184,23 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
             }
             if !carry_eq(&s.carrying, &carry_to_rec(&env.world)) {
                 return Err(div(t, "carrying", &s.carrying, carry_to_rec(&env.world)));
+            }
+            if let Some(es) = &s.seq_status {
+                let got = seq_status_json(&env);
+                if *es != got {
+                    return Err(div_s(t, "seq_status", es.to_string(), got.to_string()));
+                }
+            }
+            if let (Some(es), Some(gs)) = (&s.bot_stack, src.stack(&env)) {
+                if *es != gs {
+                    return Err(div_s(t, "bot_stack", es.to_string(), gs.to_string()));
+                }
+            }
+            if let Some(gd) = &s.grid_diff {
+                let got = grid_diff(&before, &env.world.encode_grid(), env.world.grid.height);
+                if *gd != got {
+                    return Err(div(t, "grid_diff", gd, got));
+                }
             }
             let exp = image_from_rec(&s.image).map_err(|e| div(t, "image", "7x7x3", e))?;
             if exp != obs {
@@ -244,6 +275,34 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     })
 }
 
+/// `seq_status` of the record format: pre-order `[a_done, b_done]`, `false` when never evaluated.
+pub fn seq_status_json(env: &BabyAiEnv) -> serde_json::Value {
+    use super::instr::Status;
+    let st = |s: Status| match s {
+        Status::NotRun => serde_json::Value::Bool(false),
+        s => serde_json::Value::String(s.name().to_string()),
+    };
+    serde_json::Value::Array(
+        env.instr
+            .seq_status()
+            .into_iter()
+            .map(|[a, b]| serde_json::Value::Array(vec![st(a), st(b)]))
+            .collect(),
+    )
+}
+
+/// Cells whose encoding changed between two `encode_grid` byte arrays, as `[x, y, t, c, s]`.
+pub fn grid_diff(before: &[u8], after: &[u8], height: i32) -> Vec<[i32; 5]> {
+    let mut out = Vec::new();
+    for (k, (a, b)) in before.chunks_exact(3).zip(after.chunks_exact(3)).enumerate() {
+        if a != b {
+            let (x, y) = (k as i32 / height, k as i32 % height);
+            out.push([x, y, b[0] as i32, b[1] as i32, b[2] as i32]);
+        }
+    }
+    out
+}
+
 fn carry_eq(a: &Option<CarryRec>, b: &Option<CarryRec>) -> bool {
     match (a, b) {
         (None, None) => true,
@@ -266,4 +325,25 @@ fn image_div(step: usize, field: &str, exp: &Image, got: &Image) -> Divergence {
 /// Lower-case hex.
 pub fn hex_lower(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Our expert bot as an action source (created on the first call, from the start state).
+#[derive(Default)]
+pub struct BotSource {
+    bot: Option<super::bot::Bot>,
+}
+
+impl ActionSource for BotSource {
+    fn next_action(&mut self, env: &BabyAiEnv, last: Option<Action>) -> Result<Action, String> {
+        let bot = self
+            .bot
+            .get_or_insert_with(|| super::bot::Bot::new(env));
+        bot.replan(env, last).map_err(|e| e.to_string())
+    }
+
+    fn stack(&self, env: &BabyAiEnv) -> Option<serde_json::Value> {
+        self.bot.as_ref().map(|b| {
+            serde_json::Value::Array(b.stack_summary(env).iter().map(|s| s.to_json()).collect())
+        })
+    }
 }

@@ -190,10 +190,16 @@ impl RoomGrid {
                 let (x_m, y_m) = (room.top.x + room.size - 1, room.top.y + room.size - 1);
                 let mut dp = [None; 4];
                 if i < cols - 1 {
-                    dp[0] = Some(Pos::new(x_m, self.rng.rand_int(y_l as i64, y_m as i64) as i32));
+                    dp[0] = Some(Pos::new(
+                        x_m,
+                        self.rng.rand_int(y_l as i64, y_m as i64) as i32,
+                    ));
                 }
                 if j < rows - 1 {
-                    dp[1] = Some(Pos::new(self.rng.rand_int(x_l as i64, x_m as i64) as i32, y_m));
+                    dp[1] = Some(Pos::new(
+                        self.rng.rand_int(x_l as i64, x_m as i64) as i32,
+                        y_m,
+                    ));
                 }
                 if i > 0 {
                     dp[2] = self.rooms[id - 1].door_pos[0];
@@ -225,7 +231,9 @@ impl RoomGrid {
         let mut num_tries: u32 = 0;
         let pos = loop {
             if num_tries > max_tries {
-                return Err(GenError::Recursion("rejection sampling failed in place_obj"));
+                return Err(GenError::Recursion(
+                    "rejection sampling failed in place_obj",
+                ));
             }
             num_tries += 1;
             let x = self.rng.rand_int(top.x as i64, x_hi as i64) as i32;
@@ -401,7 +409,8 @@ impl RoomGrid {
     /// Bit set of the rooms reachable from `start` through doors (any state) and removed walls.
     fn find_reach(&self, start: RoomId) -> u64 {
         let mut reach = 0u64;
-        let mut stack = [0usize; 64];
+        // Each room is expanded once and pushes at most 4 neighbours.
+        let mut stack = [0usize; 4 * 64 + 1];
         let mut n = 1;
         stack[0] = start;
         while n > 0 {
@@ -436,7 +445,10 @@ impl RoomGrid {
         door_colors: &[Color],
         max_itrs: u32,
     ) -> Result<Vec<ObjId>, GenError> {
-        assert!(self.rooms.len() <= 64, "connect_all supports at most 64 rooms");
+        assert!(
+            self.rooms.len() <= 64,
+            "connect_all supports at most 64 rooms"
+        );
         let start = self.room_from_pos(self.world.agent_pos);
         let all: u64 = if self.rooms.len() == 64 {
             u64::MAX
@@ -446,12 +458,14 @@ impl RoomGrid {
         let (cols, rows) = (self.layout.num_cols as i64, self.layout.num_rows as i64);
         let mut added = Vec::new();
         let mut num_itrs: u32 = 0;
+        // Reachability only changes when a door is added, so it is recomputed only then.
+        let mut connected = self.find_reach(start) == all;
         loop {
             if num_itrs > max_itrs {
                 return Err(GenError::Recursion("connect_all failed"));
             }
             num_itrs += 1;
-            if self.find_reach(start) == all {
+            if connected {
                 break;
             }
             let i = self.rng.rand_int(0, cols) as i32;
@@ -468,6 +482,7 @@ impl RoomGrid {
             }
             let color = *self.rng.rand_elem(door_colors);
             added.push(self.add_door(i, j, Some(k), Some(color), Some(false)));
+            connected = self.find_reach(start) == all;
         }
         Ok(added)
     }
@@ -532,44 +547,51 @@ impl RoomGrid {
     fn first_unreachable(&mut self) -> Option<Pos> {
         let grid = &self.world.grid;
         let (w, h) = (grid.width, grid.height);
+        let cells = grid.cells();
+        let objs = &self.world.objs;
         self.reach.clear();
         self.reach.resize((w * h) as usize, false);
         self.stack.clear();
-        self.stack.push(self.world.agent_pos);
+        // Same reachable set as MiniGrid's DFS; cells are marked when pushed instead of popped.
+        let start = self.world.agent_pos;
+        if grid.in_bounds(start) {
+            self.reach[(start.y * w + start.x) as usize] = true;
+            self.stack.push(start);
+        }
         while let Some(p) = self.stack.pop() {
-            if !grid.in_bounds(p) {
-                continue;
-            }
-            let k = (p.y * w + p.x) as usize;
-            if self.reach[k] {
-                continue;
-            }
-            self.reach[k] = true;
-            let expand = match grid.get(p) {
+            let expand = match cells[(p.y * w + p.x) as usize] {
                 Cell::Empty => true,
                 Cell::Wall => false,
-                Cell::Obj(id) => self.world.obj(id).kind == ObjType::Door,
+                Cell::Obj(id) => objs[id.0 as usize].kind == ObjType::Door,
             };
-            if expand {
-                self.stack.extend_from_slice(&[
-                    Pos::new(p.x + 1, p.y),
-                    Pos::new(p.x - 1, p.y),
-                    Pos::new(p.x, p.y + 1),
-                    Pos::new(p.x, p.y - 1),
-                ]);
+            if !expand {
+                continue;
             }
-        }
-        for x in 0..w {
-            for y in 0..h {
-                let p = Pos::new(x, y);
-                if let Cell::Obj(_) = grid.get(p) {
-                    if !self.reach[(y * w + x) as usize] {
-                        return Some(p);
+            let mut visit = |q: Pos, ok: bool| {
+                if ok {
+                    let k = (q.y * w + q.x) as usize;
+                    if !self.reach[k] {
+                        self.reach[k] = true;
+                        self.stack.push(q);
                     }
+                }
+            };
+            visit(Pos::new(p.x + 1, p.y), p.x + 1 < w);
+            visit(Pos::new(p.x - 1, p.y), p.x > 0);
+            visit(Pos::new(p.x, p.y + 1), p.y + 1 < h);
+            visit(Pos::new(p.x, p.y - 1), p.y > 0);
+        }
+        // Unreached cells holding an object, reported in MiniGrid's scan order (x outer).
+        let mut first: Option<Pos> = None;
+        for (k, c) in cells.iter().enumerate() {
+            if matches!(c, Cell::Obj(_)) && !self.reach[k] {
+                let p = Pos::new(k as i32 % w, k as i32 / w);
+                if first.is_none_or(|f| (p.x, p.y) < (f.x, f.y)) {
+                    first = Some(p);
                 }
             }
         }
-        None
+        first
     }
 
     /// Every door in MiniGrid's `for i in cols: for j in rows: for door in room.doors` order. Each

@@ -3,7 +3,7 @@
 //! MiniGrid's visibility propagation (`Grid.process_vis`).
 
 use super::constants::{Action, ObjType, DIR_TO_VEC, IMAGE_LEN, VIEW_SIZE};
-use super::grid::Grid;
+use super::cells::Grid;
 use super::object::{Cell, ObjId, Pos, WorldObj, EMPTY_ENC, WALL_ENC};
 
 /// An observation image: MiniGrid's `obs["image"]` as the 147 bytes of the uint8 `(7, 7, 3)` array in
@@ -414,7 +414,7 @@ mod tests {
         opaque[3 * 7 + 4] = false;
         let mask = process_vis(&opaque);
         assert!(mask[3 * 7 + 3] && mask[2 * 7 + 3] && mask[4 * 7 + 3]);
-        assert!(mask[0 * 7 + 3], "rows spread sideways as far as transparent cells reach");
+        assert!(mask[3], "rows spread sideways as far as transparent cells reach");
     }
 
     proptest! {

@@ -2,10 +2,10 @@
 
 pub mod constants;
 pub mod env;
-pub mod grid;
+pub mod cells;
 pub mod object;
 
 pub use constants::{Action, Color, DoorState, ObjType, COLOR_NAMES, DIR_TO_VEC, IMAGE_LEN};
 pub use env::{process_vis, BaseStep, Image, MiniGrid, ViewGrid};
-pub use grid::Grid;
+pub use cells::Grid;
 pub use object::{Cell, ObjId, Pos, WorldObj, EMPTY_ENC, WALL_ENC};

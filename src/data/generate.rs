@@ -1,0 +1,105 @@
+//! Expert demonstrations: run MiniGrid's BabyAI bot (our port) on consecutive level seeds, on all
+//! cores, recording the observation BEFORE each action as the public BabyAI demos do.
+//!
+//! Determinism: episode `k` always uses level seed `seed + k` and results are collected in seed
+//! order, so the dataset is the same whatever the number of threads.
+
+use super::episode::Episode;
+use crate::env::babyai::bot::{solve_with_bot, Bot};
+use crate::env::babyai::{generate, Level};
+use rayon::prelude::*;
+
+/// What to generate.
+#[derive(Clone, Debug)]
+pub struct GenConfig {
+    pub level: Level,
+    /// Number of level seeds to run (`seed .. seed + episodes`).
+    pub episodes: u64,
+    /// First level seed.
+    pub seed: u64,
+    /// Worker threads; 0 = all cores.
+    pub threads: usize,
+}
+
+/// A seed whose episode was not kept.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FailedSeed {
+    pub seed: u64,
+    pub reason: String,
+}
+
+/// The demonstrations, in seed order, and the seeds that failed.
+#[derive(Clone, Debug)]
+pub struct GenOutput {
+    pub episodes: Vec<Episode>,
+    pub failed: Vec<FailedSeed>,
+}
+
+/// Generates one demonstration: `reset(seed)`, then the bot until the episode ends.
+/// An episode the bot does not complete (an internal bot error, or truncation) is an `Err`.
+pub fn demo_episode(level: Level, seed: u64, bot: &mut Bot) -> Result<Episode, String> {
+    let mut env = generate(level, seed).env;
+    let mut images = Vec::with_capacity(64);
+    let mut directions = Vec::with_capacity(64);
+    let mut actions = Vec::with_capacity(64);
+    let run = solve_with_bot(bot, &mut env, |env, _, a| {
+        images.push(env.obs());
+        directions.push(env.world.agent_dir);
+        actions.push(a.index());
+    })
+    .map_err(|e| format!("bot error: {e}"))?;
+    if !run.success {
+        return Err(format!(
+            "bot did not complete the mission in {} steps",
+            run.actions.len()
+        ));
+    }
+    Ok(Episode {
+        level: level.gym_id().to_string(),
+        seed,
+        instruction: env.mission.clone(),
+        images,
+        directions,
+        actions,
+        success: true,
+        max_steps: env.world.max_steps,
+    })
+}
+
+/// Runs the bot on seeds `seed .. seed + episodes` in parallel; `on_done` is called once per
+/// finished seed (for progress bars).
+pub fn generate_demos(
+    cfg: &GenConfig,
+    on_done: &(dyn Fn() + Sync),
+) -> Result<GenOutput, rayon::ThreadPoolBuildError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads)
+        .build()?;
+    let level = cfg.level;
+    let results: Vec<Result<Episode, FailedSeed>> = pool.install(|| {
+        (0..cfg.episodes)
+            .into_par_iter()
+            .map_init(
+                || None::<Bot>,
+                |bot, k| {
+                    let seed = cfg.seed + k;
+                    let bot = bot.get_or_insert_with(|| Bot::new(&generate(level, seed).env));
+                    let r = demo_episode(level, seed, bot).map_err(|reason| FailedSeed { seed, reason });
+                    on_done();
+                    r
+                },
+            )
+            .collect()
+    });
+    let mut out = GenOutput {
+        episodes: Vec::with_capacity(results.len()),
+        failed: Vec::new(),
+    };
+    for r in results {
+        match r {
+            Ok(e) => out.episodes.push(e),
+            Err(f) => out.failed.push(f),
+        }
+    }
+    Ok(out)
+}
