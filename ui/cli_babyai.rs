@@ -3,7 +3,9 @@
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
 use lcsd::env::babyai::replay::{check_record, BotSource, RecordedActions};
-use lcsd::env::babyai::snapshot::{read_records, Located};
+use lcsd::env::babyai::record::record_episode;
+use lcsd::env::babyai::snapshot::{read_records, write_records, Located};
+use lcsd::env::babyai::Level;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -32,6 +34,27 @@ pub enum BabyaiCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Generate a level with our generator, run our bot, and write the episode as a snapshot
+    /// record (detailed by default).
+    Snapshot {
+        /// Level name (`GoToSeq` or `BabyAI-GoToSeq-v0`; see `lcsd babyai levels`).
+        #[arg(long)]
+        level: String,
+        /// Level seed (as `env.reset(seed=...)`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Number of consecutive seeds to record.
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        /// Write compact records (actions, final state and an observation hash).
+        #[arg(long)]
+        compact: bool,
+        /// Output file (.jsonl, or .jsonl.gz for gzip); default LEVEL-SEED.jsonl.
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+    },
+    /// List the BabyAI levels.
+    Levels,
 }
 
 pub fn run(cmd: BabyaiCmd) -> Result<ExitCode> {
@@ -41,7 +64,64 @@ pub fn run(cmd: BabyaiCmd) -> Result<ExitCode> {
             actions,
             json,
         } => replay(&files, actions, json),
+        BabyaiCmd::Snapshot {
+            level,
+            seed,
+            count,
+            compact,
+            out,
+        } => snapshot(&level, seed, count, compact, out),
+        BabyaiCmd::Levels => {
+            println!("{:<32} {:<20} {:>6} {:>10}", "gym id", "short", "grid", "rooms");
+            for l in Level::ALL {
+                let lay = l.layout();
+                println!(
+                    "{:<32} {:<20} {:>6} {:>10}",
+                    l.gym_id(),
+                    l.short_name(),
+                    format!("{}x{}", lay.width(), lay.height()),
+                    format!("{}x{} of {}", lay.num_cols, lay.num_rows, lay.room_size)
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
     }
+}
+
+fn snapshot(
+    level: &str,
+    seed: u64,
+    count: u64,
+    compact: bool,
+    out: Option<PathBuf>,
+) -> Result<ExitCode> {
+    let level = Level::from_name(level)?;
+    let out = out.unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "{}-{seed}{}.jsonl",
+            level.short_name(),
+            if compact { ".compact" } else { "" }
+        ))
+    });
+    let records: Vec<_> = (seed..seed + count)
+        .into_par_iter()
+        .map(|s| record_episode(level, s, !compact))
+        .collect();
+    write_records(&out, &records).with_context(|| format!("writing {}", out.display()))?;
+    let ok = records.iter().filter(|r| r.outcome == "success").count();
+    println!(
+        "wrote {} {} record(s) of {} (seeds {seed}..{}) to {}; bot success {ok}/{}",
+        records.len(),
+        if compact { "compact" } else { "detailed" },
+        level.gym_id(),
+        seed + count,
+        out.display(),
+        records.len()
+    );
+    if let Some(r) = records.first() {
+        println!("first mission: {}", r.mission);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 struct Outcome {
@@ -57,10 +137,21 @@ fn check_one(r: &Located, driver: Driver) -> Outcome {
     };
     let (ok, line) = match res {
         Ok(_) => (true, String::new()),
+        Err(d) if d.field == "record" => (
+            false,
+            format!(
+                "INVALID {}:{}: {} seed {}: {}",
+                r.path.display(),
+                r.line,
+                r.record.level,
+                r.record.seed,
+                d.got
+            ),
+        ),
         Err(d) => (
             false,
             format!(
-                "{}:{}: {} seed {}: {d}",
+                "MISMATCH {}:{}: {} seed {}: {d}",
                 r.path.display(),
                 r.line,
                 r.record.level,
@@ -101,7 +192,7 @@ pub fn replay(files: &[PathBuf], driver: Driver, json: bool) -> Result<ExitCode>
         }
     } else {
         for o in outcomes.iter().filter(|o| !o.ok) {
-            println!("MISMATCH {}", o.line);
+            println!("{}", o.line);
         }
         println!(
             "{:<24} {:>8} {:>8} {:>8}   (actions: {})",

@@ -3,6 +3,8 @@
 //! non-zero on failure with a message naming the file and the problem.
 
 mod cli_babyai;
+mod cli_bench;
+mod cli_data;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -27,12 +29,27 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cli_babyai::BabyaiCmd,
     },
+    /// Generate expert demonstrations with the BabyAI bot (all cores, deterministic per seed).
+    Gen(cli_data::GenArgs),
+    /// Datasets: summaries.
+    Data {
+        #[command(subcommand)]
+        cmd: cli_data::DataCmd,
+    },
+    /// Benchmarks, printed as JSON.
+    Bench {
+        #[command(subcommand)]
+        cmd: cli_bench::BenchCmd,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let res: Result<ExitCode> = match cli.cmd {
         Some(Cmd::Babyai { cmd }) => cli_babyai::run(cmd),
+        Some(Cmd::Gen(a)) => cli_data::gen(a),
+        Some(Cmd::Data { cmd }) => cli_data::run(cmd),
+        Some(Cmd::Bench { cmd }) => cli_bench::run(cmd),
         None => main_job(),
     };
     match res {

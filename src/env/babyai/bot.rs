@@ -25,7 +25,9 @@
 
 use super::env::{BabyAiEnv, StepResult};
 use super::instr::{DescId, DescSpec, LeafKind, Loc, Node, ObjDesc, SeqKind, Status};
-use crate::env::grid::{Action, Cell, Color, MiniGrid, ObjId, ObjType, Pos, DIR_TO_VEC};
+use crate::env::grid::{
+    process_vis, Action, Cell, Color, MiniGrid, ObjId, ObjType, Pos, DIR_TO_VEC,
+};
 use std::fmt;
 use thiserror::Error;
 
@@ -425,7 +427,8 @@ struct Hit {
     with_blockers: bool,
 }
 
-/// One full BFS in visiting order, over flat arrays indexed `y * width + x`.
+/// One BFS in visiting order, over flat arrays indexed `y * width + x`, grown lazily: cells are
+/// expanded only as far as the queries need, which does not change the order.
 #[derive(Clone, Debug, Default)]
 struct Search {
     /// Cell visited iff `stamp[c] == gen`.
@@ -435,6 +438,8 @@ struct Search {
     order: Vec<u32>,
     /// Heading (index into `DIR_TO_VEC`) each cell in `order` was reached with.
     dirs: Vec<u8>,
+    /// Next cell of `order` to expand.
+    head: usize,
     /// Path length from the agent (start excluded), through the plain search's tree for blocker paths.
     len: Vec<u32>,
     /// First cell of the path from the agent; `NONE` for the agent's cell.
@@ -456,11 +461,17 @@ impl Search {
         }
         self.order.clear();
         self.dirs.clear();
+        self.head = 0;
     }
 
     #[inline]
     fn seen(&self, c: usize) -> bool {
         self.stamp[c] == self.gen
+    }
+
+    #[inline]
+    fn exhausted(&self) -> bool {
+        self.head == self.order.len()
     }
 
     #[inline]
@@ -472,53 +483,101 @@ impl Search {
         self.first[c] = first;
     }
 
-    /// `_breadth_first_search` without an acceptance test, from the queued cells on: a cell is
-    /// expanded if it was seen, is not a wall, is not a closed door, and (unless `ignore_blockers`)
-    /// is not another object.
-    fn expand(&mut self, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) {
-        let width = w.grid.width;
-        let height = w.grid.height;
-        let cells = w.grid.cells();
-        let mut head = 0;
-        while head < self.order.len() {
-            let c = self.order[head] as usize;
-            let d = self.dirs[head];
-            head += 1;
-            if !vis[c] {
-                continue;
-            }
-            match cells[c] {
-                Cell::Empty => {}
-                Cell::Wall => continue,
-                Cell::Obj(id) => {
-                    let o = w.obj(id);
-                    if o.kind == ObjType::Door {
-                        if !o.is_open {
-                            continue;
-                        }
-                    } else if !ignore_blockers {
-                        continue;
+    /// Expands the next queued cell (`_breadth_first_search` without the acceptance test): a cell
+    /// is expanded if it was seen, is not a wall, is not a closed door, and (unless
+    /// `ignore_blockers`) is not another object.
+    #[inline]
+    fn expand_one(&mut self, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) {
+        let c = self.order[self.head] as usize;
+        let d = self.dirs[self.head];
+        self.head += 1;
+        if !vis[c] {
+            return;
+        }
+        match w.grid.cells()[c] {
+            Cell::Empty => {}
+            Cell::Wall => return,
+            Cell::Obj(id) => {
+                let o = w.obj(id);
+                if o.kind == ObjType::Door {
+                    if !o.is_open {
+                        return;
                     }
+                } else if !ignore_blockers {
+                    return;
                 }
-            }
-            let x = c as i32 % width;
-            let y = c as i32 / width;
-            let len = self.len[c] + 1;
-            let first = self.first[c];
-            for &nd in &NEIGHBOURS[d as usize] {
-                let (dx, dy) = DIR_TO_VEC[nd as usize];
-                let (nx, ny) = (x + dx, y + dy);
-                // Python would fail on `grid.get` outside the grid; BabyAI grids are walled in.
-                if nx < 0 || ny < 0 || nx >= width || ny >= height {
-                    continue;
-                }
-                let n = (ny * width + nx) as usize;
-                if self.seen(n) {
-                    continue;
-                }
-                self.push(n, nd, len, if first == NONE { n as u32 } else { first });
             }
         }
+        let width = w.grid.width;
+        let height = w.grid.height;
+        let x = c as i32 % width;
+        let y = c as i32 / width;
+        let len = self.len[c] + 1;
+        let first = self.first[c];
+        for &nd in &NEIGHBOURS[d as usize] {
+            let (dx, dy) = DIR_TO_VEC[nd as usize];
+            let (nx, ny) = (x + dx, y + dy);
+            // Python would fail on `grid.get` outside the grid; BabyAI grids are walled in.
+            if nx < 0 || ny < 0 || nx >= width || ny >= height {
+                continue;
+            }
+            let n = (ny * width + nx) as usize;
+            if self.seen(n) {
+                continue;
+            }
+            self.push(n, nd, len, if first == NONE { n as u32 } else { first });
+        }
+    }
+
+    /// Expands until at least one more cell is queued; false once the queue is exhausted.
+    fn grow(&mut self, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) -> bool {
+        let before = self.order.len();
+        while !self.exhausted() {
+            self.expand_one(w, vis, ignore_blockers);
+            if self.order.len() > before {
+                return true;
+            }
+        }
+        false
+    }
+
+    fn complete(&mut self, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) {
+        while !self.exhausted() {
+            self.expand_one(w, vis, ignore_blockers);
+        }
+    }
+
+    /// The first cell from `order[from..]` on (growing the search as needed) that `accept` takes.
+    fn first_accepted(
+        &mut self,
+        from: usize,
+        w: &MiniGrid,
+        vis: &[bool],
+        ignore_blockers: bool,
+        mut accept: impl FnMut(&[bool], usize) -> bool,
+    ) -> Option<usize> {
+        let mut k = from;
+        loop {
+            while k < self.order.len() {
+                if accept(vis, self.order[k] as usize) {
+                    return Some(k);
+                }
+                k += 1;
+            }
+            if !self.grow(w, vis, ignore_blockers) {
+                return None;
+            }
+        }
+    }
+
+    /// Grows the search until cell `t` is queued; false if it never is.
+    fn reach(&mut self, t: usize, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) -> bool {
+        while !self.seen(t) {
+            if !self.grow(w, vis, ignore_blockers) {
+                return false;
+            }
+        }
+        true
     }
 }
 
@@ -531,12 +590,13 @@ struct Planner {
     vis: Vec<bool>,
     /// The search without blockers, from the agent's pose.
     plain: Search,
-    /// The search through blockers, seeded with every cell of `plain` facing `(1, 0)`.
+    /// The search through blockers, seeded with every cell of the complete `plain` search, all
+    /// facing `(1, 0)`.
     blocker: Search,
     plain_ok: bool,
     blocker_ok: bool,
     start: usize,
-    /// Full searches run (both kinds), for statistics.
+    /// Searches started (both kinds), for statistics.
     searches: u64,
 }
 
@@ -579,10 +639,18 @@ impl Planner {
 
     /// `_process_obs`: OR the cells visible in the agent's view into the mask.
     fn process_obs(&mut self, w: &MiniGrid) {
-        let view = w.gen_obs_grid();
+        let mut opaque = [false; 49];
         for vx in 0..VIEW {
             for vy in 0..VIEW {
-                if view.mask[(vx * VIEW + vy) as usize] {
+                opaque[(vx * VIEW + vy) as usize] =
+                    !w.cell_see_behind(w.grid.get(w.view_to_world(vx, vy)));
+            }
+        }
+        // `gen_obs_grid`'s mask: the agent's own cell (empty or an open door) never blocks.
+        let mask = process_vis(&opaque);
+        for vx in 0..VIEW {
+            for vy in 0..VIEW {
+                if mask[(vx * VIEW + vy) as usize] {
                     if let Some(c) = self.idx(w.view_to_world(vx, vy)) {
                         self.vis[c] = true;
                     }
@@ -592,32 +660,31 @@ impl Planner {
         self.invalidate();
     }
 
-    fn ensure_plain(&mut self, w: &MiniGrid) {
-        if self.plain_ok {
-            return;
+    /// Starts the plain search from the agent's pose (once per replan).
+    fn plain(&mut self, w: &MiniGrid) -> &mut Search {
+        if !self.plain_ok {
+            self.plain.reset(self.vis.len());
+            self.start = self.idx(w.agent_pos).expect("the agent is inside the grid");
+            self.plain.push(self.start, w.agent_dir & 3, 0, NONE);
+            self.plain_ok = true;
+            self.searches += 1;
         }
-        let n = self.vis.len();
-        self.plain.reset(n);
-        self.start = self.idx(w.agent_pos).expect("the agent is inside the grid");
-        self.plain.push(self.start, w.agent_dir & 3, 0, NONE);
-        self.plain.expand(w, &self.vis, false);
-        self.plain_ok = true;
-        self.searches += 1;
+        &mut self.plain
     }
 
-    fn ensure_blocker(&mut self, w: &MiniGrid) {
-        self.ensure_plain(w);
+    /// Completes the plain search and starts the blocker search seeded with all its cells.
+    fn start_blocker(&mut self, w: &MiniGrid) {
+        self.plain(w);
         if self.blocker_ok {
             return;
         }
-        let n = self.vis.len();
-        self.blocker.reset(n);
+        self.plain.complete(w, &self.vis, false);
+        self.blocker.reset(self.vis.len());
         for &c in &self.plain.order {
             let c = c as usize;
             self.blocker
                 .push(c, 0, self.plain.len[c], self.plain.first[c]);
         }
-        self.blocker.expand(w, &self.vis, true);
         self.blocker_ok = true;
         self.searches += 1;
     }
@@ -639,12 +706,10 @@ impl Planner {
         try_with_blockers: bool,
         mut accept: impl FnMut(&[bool], usize) -> bool,
     ) -> Option<Hit> {
-        self.ensure_plain(w);
+        self.plain(w);
         if let Some(k) = self
             .plain
-            .order
-            .iter()
-            .position(|&c| accept(&self.vis, c as usize))
+            .first_accepted(0, w, &self.vis, false, &mut accept)
         {
             // Accepting the agent's own cell gives the falsy path `[]`, which makes
             // `_shortest_path` try the blocker search, seeded with that one cell: same cell again.
@@ -654,28 +719,29 @@ impl Planner {
         if !try_with_blockers {
             return None;
         }
-        self.ensure_blocker(w);
+        self.start_blocker(w);
         // The seeds (every cell of the plain search) were all rejected already.
         let seeds = self.plain.order.len();
-        let c = *self.blocker.order[seeds..]
-            .iter()
-            .find(|&&c| accept(&self.vis, c as usize))?;
-        Some(self.hit(&self.blocker, c as usize, true))
+        let k = self
+            .blocker
+            .first_accepted(seeds, w, &self.vis, true, &mut accept)?;
+        let c = self.blocker.order[k] as usize;
+        Some(self.hit(&self.blocker, c, true))
     }
 
     /// `_shortest_path(lambda pos, cell: pos == target, try_with_blockers)`.
     fn find_pos(&mut self, w: &MiniGrid, target: Pos, try_with_blockers: bool) -> Option<Hit> {
         let t = self.idx(target)?;
-        self.ensure_plain(w);
-        if self.plain.seen(t) {
+        self.plain(w);
+        if self.plain.reach(t, w, &self.vis, false) {
             return Some(self.hit(&self.plain, t, t == self.start && try_with_blockers));
         }
         if !try_with_blockers {
             return None;
         }
-        self.ensure_blocker(w);
+        self.start_blocker(w);
         self.blocker
-            .seen(t)
+            .reach(t, w, &self.vis, true)
             .then(|| self.hit(&self.blocker, t, true))
     }
 
@@ -1606,7 +1672,9 @@ mod tests {
         for dir in 0..4u8 {
             let w = room((3, 3), dir);
             let mut p = all_visible(&w);
-            p.ensure_plain(&w);
+            p.plain(&w);
+            let vis = p.vis.clone();
+            p.plain.complete(&w, &vis, false);
             assert_eq!(order(&p)[..12], want[dir as usize], "heading {dir}");
             // Every interior cell and every wall next to one (walls are visited, not expanded).
             assert_eq!(p.plain.order.len(), 36 + 24);
@@ -1656,7 +1724,9 @@ mod tests {
         for (x, y) in [(3, 3), (4, 3), (5, 3)] {
             p.vis[y * 8 + x] = true;
         }
-        p.ensure_plain(&w);
+        p.plain(&w);
+        let vis = p.vis.clone();
+        p.plain.complete(&w, &vis, false);
         assert_eq!(
             order(&p),
             [

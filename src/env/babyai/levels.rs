@@ -1388,6 +1388,15 @@ mod tests {
             if v["grid_sha256"].as_str().unwrap() != sha_hex(&w.encode_grid()) {
                 diffs.push("grid differs".to_string());
             }
+            if let Some(c) = v.get("carrying") {
+                let ours = w.carrying.map(|id| {
+                    let o = w.obj(id);
+                    serde_json::json!([o.kind.name(), o.color.name()])
+                });
+                if *c != ours.unwrap_or(serde_json::Value::Null) {
+                    diffs.push(format!("carrying {:?} vs {c}", w.carrying));
+                }
+            }
             if let Some(enc) = v.get("grid_enc") {
                 let flat: Vec<u8> = enc
                     .as_array()

@@ -5,6 +5,7 @@ pub mod bot;
 pub mod env;
 pub mod instr;
 pub mod layout;
+pub mod record;
 pub mod levels;
 pub mod roomgrid;
 pub mod replay;

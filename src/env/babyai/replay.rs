@@ -94,7 +94,7 @@ fn image_hasher(img: &Image, h: &mut Sha256) {
 pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk, Divergence> {
     let mut env = rec
         .build()
-        .map_err(|e| div(0, "record", "a valid start state", e))?;
+        .map_err(|e| div_s(0, "record", "a valid start state".into(), e))?;
     // Description matches against the start state, in pre-order.
     let recorded = snapshot::descs_preorder(&rec.instr);
     for (k, (r, d)) in recorded.iter().zip(&env.instr.descs).enumerate() {

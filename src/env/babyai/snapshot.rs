@@ -232,7 +232,7 @@ pub fn read_records(path: &Path) -> Result<Vec<Located>, SnapshotError> {
         let record: Record = serde_json::from_str(&line).map_err(|e| SnapshotError::Invalid {
             path: path.to_path_buf(),
             line: i + 1,
-            msg: format!("not a valid snapshot record: {e}"),
+            msg: format!("not a valid snapshot record: {}", json_error(&e)),
         })?;
         out.push(Located {
             path: path.to_path_buf(),
@@ -241,6 +241,16 @@ pub fn read_records(path: &Path) -> Result<Vec<Located>, SnapshotError> {
         });
     }
     Ok(out)
+}
+
+/// A serde_json error without its "at line 1 column N" (each record is one line): "…, column N".
+fn json_error(e: &serde_json::Error) -> String {
+    let s = e.to_string();
+    let msg = match s.rfind(" at line ") {
+        Some(k) => &s[..k],
+        None => &s,
+    };
+    format!("{msg} (column {})", e.column())
 }
 
 /// Writes records as JSON Lines (gzip when the path ends in `.gz`), atomically: to a temporary file

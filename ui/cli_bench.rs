@@ -1,0 +1,116 @@
+//! `lcsd bench ...`: throughput figures as JSON (medians over repeated timed runs).
+
+use anyhow::Result;
+use clap::Subcommand;
+use lcsd::bench::{bench_level, EnvBenchConfig, MINIGRID_REFERENCE};
+use lcsd::env::babyai::Level;
+use std::process::ExitCode;
+
+#[derive(Subcommand)]
+pub enum BenchCmd {
+    /// Environment throughput per level: resets/s, random steps/s, bot demos/s and bot env-steps/s,
+    /// single-threaded and on all cores, with the ratio to MiniGrid 3.2.0's figures.
+    Env {
+        /// Levels to measure (comma-separated).
+        #[arg(long, default_value = "GoToLocal,GoToSeq,SynthSeq,BossLevel", value_delimiter = ',')]
+        levels: Vec<String>,
+        /// Seconds per timed run.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// Timed runs per figure (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Thread counts (comma-separated; default: 1 and all cores).
+        #[arg(long, value_delimiter = ',')]
+        threads: Vec<usize>,
+        /// Print JSON (the default prints JSON too, plus a table on stderr).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
+    match cmd {
+        BenchCmd::Env {
+            levels,
+            seconds,
+            repeats,
+            threads,
+            json,
+        } => {
+            let levels: Vec<Level> = levels
+                .iter()
+                .map(|l| Level::from_name(l))
+                .collect::<Result<_, _>>()?;
+            let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let threads = if threads.is_empty() {
+                if all > 1 {
+                    vec![1, all]
+                } else {
+                    vec![1]
+                }
+            } else {
+                threads
+            };
+            if seconds <= 0.0 || !seconds.is_finite() || repeats == 0 {
+                anyhow::bail!("--seconds must be positive and --repeats at least 1");
+            }
+            let cfg = EnvBenchConfig {
+                levels: levels.clone(),
+                threads: threads.clone(),
+                seconds,
+                repeats,
+            };
+            let mut results = Vec::new();
+            for &l in &levels {
+                for &t in &threads {
+                    let b = bench_level(l, t, &cfg);
+                    let reference = MINIGRID_REFERENCE.iter().find(|r| r.0 == l.gym_id());
+                    let ratios = reference.map(|r| {
+                        serde_json::json!({
+                            "resets": b.resets_per_s.median / r.1,
+                            "random_steps": b.random_steps_per_s.median / r.2,
+                            "bot_demos": b.bot_demos_per_s.median / r.3,
+                        })
+                    });
+                    eprintln!(
+                        "{:<22} threads {t}: resets/s {:>9.0}  random steps/s {:>10.0}  bot demos/s {:>8.1}  bot env-steps/s {:>9.0}{}",
+                        l.short_name(),
+                        b.resets_per_s.median,
+                        b.random_steps_per_s.median,
+                        b.bot_demos_per_s.median,
+                        b.bot_env_steps_per_s.median,
+                        reference.map_or(String::new(), |r| format!(
+                            "   x MiniGrid: {:.0} / {:.0} / {:.0}",
+                            b.resets_per_s.median / r.1,
+                            b.random_steps_per_s.median / r.2,
+                            b.bot_demos_per_s.median / r.3
+                        ))
+                    );
+                    let mut v = serde_json::to_value(&b)?;
+                    if let (Some(o), Some(r)) = (v.as_object_mut(), ratios) {
+                        o.insert("ratio_vs_minigrid".into(), r);
+                    }
+                    results.push(v);
+                }
+            }
+            let reference: Vec<_> = MINIGRID_REFERENCE
+                .iter()
+                .map(|r| serde_json::json!({"level": r.0, "resets_per_s": r.1, "random_steps_per_s": r.2, "bot_demos_per_s": r.3}))
+                .collect();
+            let out = serde_json::json!({
+                "bench": "env",
+                "lcsd_version": env!("CARGO_PKG_VERSION"),
+                "cores": all,
+                "seconds_per_run": seconds,
+                "repeats": repeats,
+                "results": results,
+                "minigrid_reference": reference,
+                "minigrid_reference_note": "minigrid 3.2.0, single process, same 2-core machine (issue 2)",
+            });
+            let _ = json;
+            println!("{}", serde_json::to_string_pretty(&out)?);
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,147 @@
+//! `lcsd gen` (expert demonstrations) and `lcsd data info` (dataset summaries).
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use lcsd::data::{generate_demos, Dataset, DatasetInfo, DatasetMeta, DatasetWriter, GenConfig};
+use lcsd::env::babyai::Level;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct GenArgs {
+    /// Level name (`GoToSeq` or `BabyAI-GoToSeq-v0`; see `lcsd babyai levels`).
+    #[arg(long)]
+    pub level: String,
+    /// Number of level seeds to run: seeds SEED .. SEED+EPISODES.
+    #[arg(long, default_value_t = 1000)]
+    pub episodes: u64,
+    /// First level seed (training seeds must lie outside the evaluation range [1e9, 2e9)).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output dataset directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Worker threads (0 = all cores). The dataset is the same for any thread count.
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Replace an existing dataset in OUT.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+#[derive(Subcommand)]
+pub enum DataCmd {
+    /// Summarise a dataset: episodes, steps, lengths, instruction templates, actions.
+    Info {
+        /// Dataset directory.
+        dir: PathBuf,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Skip the SHA-256 check of the data file.
+        #[arg(long)]
+        no_verify: bool,
+    },
+}
+
+pub fn gen(a: GenArgs) -> Result<ExitCode> {
+    let level = Level::from_name(&a.level)?;
+    if a.out.join(lcsd::data::MANIFEST_FILE).exists() && !a.overwrite {
+        anyhow::bail!(
+            "{} already holds a dataset; pass --overwrite to replace it",
+            a.out.display()
+        );
+    }
+    let cfg = GenConfig {
+        level,
+        episodes: a.episodes,
+        seed: a.seed,
+        threads: a.threads,
+    };
+    let threads = if a.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        a.threads
+    };
+    eprintln!(
+        "generating {} bot demonstrations of {} (seeds {}..{}) on {threads} thread(s)",
+        a.episodes,
+        level.gym_id(),
+        a.seed,
+        a.seed + a.episodes
+    );
+    let pb = ProgressBar::new(a.episodes);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} demos  {per_sec}  elapsed {elapsed_precise}  ETA {eta_precise}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let out = generate_demos(&cfg, &|| pb.inc(1)).context("starting worker threads")?;
+    pb.finish_and_clear();
+    let gen_s = t0.elapsed().as_secs_f64();
+    let steps: usize = out.episodes.iter().map(|e| e.actions.len()).sum();
+    let mut meta = DatasetMeta::new(level.gym_id(), "expert-bot");
+    meta.seed_note = format!(
+        "level seeds {}..{} (env.reset(seed)); failed seeds are listed in extra.failed_seeds",
+        a.seed,
+        a.seed + a.episodes
+    );
+    meta.note = format!(
+        "lcsd gen --level {} --episodes {} --seed {}",
+        level.short_name(),
+        a.episodes,
+        a.seed
+    );
+    meta.extra = serde_json::json!({
+        "failed_seeds": out.failed,
+        "generation_seconds": gen_s,
+        "threads": threads,
+    });
+    let mut w = DatasetWriter::with_capacity(meta, out.episodes.len(), steps).overwrite(a.overwrite);
+    for e in &out.episodes {
+        w.push(e)?;
+    }
+    let t1 = Instant::now();
+    let summary = w.finish(&a.out)?;
+    println!(
+        "wrote {} episodes ({steps} steps) to {} in {:.1} s + {:.1} s writing: {:.1} demos/s, {:.0} env steps/s",
+        out.episodes.len(),
+        summary.dir.display(),
+        gen_s,
+        t1.elapsed().as_secs_f64(),
+        out.episodes.len() as f64 / gen_s,
+        steps as f64 / gen_s
+    );
+    if !out.failed.is_empty() {
+        eprintln!(
+            "{} seed(s) failed and were left out (see manifest extra.failed_seeds); first: seed {}: {}",
+            out.failed.len(),
+            out.failed[0].seed,
+            out.failed[0].reason
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run(cmd: DataCmd) -> Result<ExitCode> {
+    match cmd {
+        DataCmd::Info {
+            dir,
+            json,
+            no_verify,
+        } => {
+            let ds = Dataset::open_with(&dir, !no_verify)?;
+            let info = DatasetInfo::compute(&ds);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&info)?);
+            } else {
+                print!("{info}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
