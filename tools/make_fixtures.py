@@ -9,8 +9,8 @@ This script produced the reference data its tests compare against, from the real
 documentation of how the fixtures were made: the Rust project never runs Python, and the fixtures are
 checked in.
 
-Record formats: ``/work/shared/babyai-snapshot.md`` (snapshot records, detailed and compact; copied
-semantics are summarised in ``tests/fixtures/README.md``).  Protocol for every snapshot record::
+Record formats: ``/work/shared/babyai-snapshot.md`` (snapshot records, detailed and compact; the
+choices it leaves open are listed in ``tests/fixtures/README.md``).  Protocol for every snapshot record::
 
     env = gymnasium.make(LEVEL)
     obs, _ = env.reset(seed=SEED)
@@ -28,32 +28,34 @@ Sub-commands
                (``<Short>.first5.jsonl.gz``).
 ``bad``        the malformed records in ``tests/fixtures/snapshots/bad/``.
 ``meta``       ``tests/fixtures/snapshots/meta.json`` (constants tables, versions, file counts).
+``report``     per-file summary; for detailed files the features of every record, computed from the
+               record alone (bot_stack, grid_diff).
 
 Exact commands used (run from the repository root, ``PY=/work/venv/bin/python``, at most two in
 parallel, each in the background with ``nohup ... > /tmp/fixtures_logs/NAME.log 2>&1 &``)::
 
-    # 1. compact records, seeds 0..999, plus feature scans
+    # 1. compact records, seeds 0..999
     for L in GoToLocal PutNextLocal Pickup GoToSeq SynthSeq BossLevel; do
       $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind compact --seeds 0:1000 \
-          --out tests/fixtures/snapshots/$L.compact.jsonl.gz \
-          --features-out /tmp/fixtures_scan/$L.features.jsonl
+          --subset seeds-0-999 --out tests/fixtures/snapshots/$L.compact.jsonl.gz --progress 250
     done
-    # (extra scan for rarer features, not kept as fixtures)
-    $PY tools/make_fixtures.py snapshots --level BabyAI-BossLevel-v0 --kind none --seeds 1000:3000 \
-        --features-out /tmp/fixtures_scan/BossLevel.extra.features.jsonl
-    # 2. pick detailed seeds, then write detailed records (seed lists: see tests/fixtures/README.md)
+    # 2. feature scans (not kept) used to choose the detailed seeds; BossLevel also 1000:5000
+    $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind none --seeds 0:1000 \
+        --features-out /tmp/fixtures_scan/$L.features.jsonl
     $PY tools/make_fixtures.py pick --features /tmp/fixtures_scan/$L.features.jsonl [...] --count 12
+    # 3. detailed records (the seed lists are in tests/fixtures/README.md)
     $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind detailed --seeds S1,S2,... \
-        --out tests/fixtures/snapshots/$L.detailed.jsonl.gz
-    # 3. reset summaries
+        --subset-auto --out tests/fixtures/snapshots/$L.detailed.jsonl.gz
+    # 4. reset summaries
     for L in GoToObj GoToLocal GoTo Pickup PickupLoc PutNextLocal Open Unlock GoToSeq SynthSeq \
              BossLevel MiniBossLevel; do
       $PY tools/make_fixtures.py resets --level BabyAI-$L-v0 --seeds 0:1000 --out-dir tests/fixtures/resets
     done
-    # 4. malformed records and meta.json
+    # 5. malformed records, meta.json, summary
     $PY tools/make_fixtures.py bad --source tests/fixtures/snapshots/GoToLocal.detailed.jsonl.gz \
-        --seed 0 --out-dir tests/fixtures/snapshots/bad
+        --seed 237 --out-dir tests/fixtures/snapshots/bad
     $PY tools/make_fixtures.py meta --out tests/fixtures/snapshots/meta.json
+    $PY tools/make_fixtures.py report tests/fixtures/snapshots/*.jsonl.gz
 
 The exact command lines and the chosen seeds are also listed in ``tests/fixtures/README.md``.
 
@@ -73,6 +75,7 @@ import io
 import json
 import os
 import re
+import signal
 import sys
 import time
 
@@ -102,6 +105,39 @@ from minigrid.utils.baby_ai_bot import BabyAIBot
 
 ACTION_NAMES = ["left", "right", "forward", "pickup", "drop", "toggle", "done"]
 TOGGLE, PICKUP, DROP, DONE = 5, 3, 4, 6
+
+# Per-replan wall-clock limit (seconds).  MiniGrid's bot can loop forever inside ``replan`` (BabyAI
+# Unlock when the only key of the locked door's colour lies inside the locked room); such episodes
+# get outcome ``bot_hang`` (an extension of the shared format, see tests/fixtures/README.md).
+# Normal replans take milliseconds, so the limit never triggers on a terminating replan.
+DEFAULT_REPLAN_TIMEOUT = 5.0
+
+
+class ReplanTimeout(BaseException):
+    """Raised from SIGALRM inside ``bot.replan``; a BaseException so the bot's ``except`` can't eat it."""
+
+
+_IN_REPLAN = [False]
+
+
+def _on_alarm(signum, frame):
+    if _IN_REPLAN[0]:
+        raise ReplanTimeout()
+
+
+def call_replan(bot, last, timeout: float):
+    """``bot.replan(last)`` under a wall-clock limit (``timeout`` <= 0: no limit)."""
+    if timeout <= 0:
+        return bot.replan(last)
+    old = signal.signal(signal.SIGALRM, _on_alarm)
+    _IN_REPLAN[0] = True
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        return bot.replan(last)
+    finally:
+        _IN_REPLAN[0] = False
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def dumps(obj) -> str:
@@ -345,7 +381,7 @@ def image_bytes(img) -> bytes:
 # one episode
 
 
-def run_episode(level: str, seed: int, kind: str, subset: str = ""):
+def run_episode(level: str, seed: int, kind: str, subset: str = "", replan_timeout: float = DEFAULT_REPLAN_TIMEOUT):
     """Run the protocol; returns (record or None, features dict)."""
     env, obs, rejected = make_and_reset(level, seed)
     u = env.unwrapped
@@ -427,7 +463,14 @@ def run_episode(level: str, seed: int, kind: str, subset: str = ""):
     while True:
         prev_seq_done = [(n.a_done, n.b_done) for n in seqs]
         try:
-            a = bot.replan(last)
+            a = call_replan(bot, last, replan_timeout)
+        except ReplanTimeout:
+            outcome = "bot_hang"
+            exc_msg = (
+                f"bot.replan() did not return within {replan_timeout:g} s "
+                f"(per-replan time limit; {len(actions)} actions executed before this replan)"
+            )
+            break
         except Exception as e:  # noqa: BLE001
             outcome = "bot_exception:" + type(e).__name__
             exc_msg = str(e)
@@ -591,10 +634,14 @@ def cmd_snapshots(args):
     kind = "compact" if args.kind == "none" else args.kind
     for n, seed in enumerate(seeds):
         subset = subsets.get(str(seed), args.subset)
-        rec, feats = run_episode(args.level, seed, kind, subset)
+        rec, feats = run_episode(args.level, seed, kind, subset, args.replan_timeout)
         if args.subset_auto and kind == "detailed":
             rec["subset"] = "detailed:" + "+".join(detailed_features(rec))
         outcomes[rec["outcome"]] = outcomes.get(rec["outcome"], 0) + 1
+        if rec["outcome"] != "success":
+            print(f"  seed {seed}: {rec['outcome']} after {rec['num_steps']} steps"
+                  + (f" ({rec['bot_exception_message']!r})" if "bot_exception_message" in rec else ""),
+                  flush=True)
         if out:
             out.write(dumps(rec) + "\n")
         if fout:
@@ -964,6 +1011,9 @@ def main(argv=None):
     s.add_argument("--subset-auto", action="store_true",
                    help="detailed: subset = 'detailed:' + features computed from the record")
     s.add_argument("--progress", type=int, default=50)
+    s.add_argument("--replan-timeout", type=float, default=DEFAULT_REPLAN_TIMEOUT,
+                   help="seconds per bot.replan() call before the episode is recorded as 'bot_hang' "
+                   "(0 = no limit)")
     s.set_defaults(func=cmd_snapshots)
 
     s = sub.add_parser("pick", help="choose detailed seeds from features files")

@@ -11,12 +11,13 @@
 //! action and the loop goes on in the same call).
 //!
 //! Speed: within one `replan` neither the world nor the visibility mask changes, and a BFS that stops
-//! at the first accepted cell visits cells in the same order as a BFS that runs to the end. So each
-//! replan runs the plain search and (only when needed) the blocker search once, over flat arrays
-//! indexed by cell, and answers every `_shortest_path(accept)` as "the first cell in visiting order
-//! that `accept` takes". A queue entry that finds its cell already queued would be skipped at dequeue
-//! (FIFO: the earlier entry is dequeued first), so marking cells when queued is the same as Python's
-//! visited-at-dequeue rule.
+//! at the first accepted cell visits cells in the same order as one that runs on. So each replan
+//! keeps one plain search and (only when a query needs it) one blocker search, over flat arrays
+//! indexed by cell, grown lazily as far as the queries of that replan need, and answers every
+//! `_shortest_path(accept)` as "the first cell in visiting order that `accept` takes" (the many BFS
+//! runs of `_find_obj_pos`, `_find_drop_pos` and exploration become scans of one visiting order). A
+//! queue entry whose cell is already queued would be skipped at dequeue (FIFO: the earlier entry
+//! is dequeued first), so marking cells when queued is the same as Python's visited-at-dequeue rule.
 //!
 //! Instruction descriptions are referred to by [`DescId`] into `env.instr.descs` and read fresh at
 //! every replan, because MiniGrid's bot shares those `ObjDesc` objects with the verifier, which
@@ -486,7 +487,7 @@ impl Search {
     /// Expands the next queued cell (`_breadth_first_search` without the acceptance test): a cell
     /// is expanded if it was seen, is not a wall, is not a closed door, and (unless
     /// `ignore_blockers`) is not another object.
-    #[inline]
+    #[inline(always)]
     fn expand_one(&mut self, w: &MiniGrid, vis: &[bool], ignore_blockers: bool) {
         let c = self.order[self.head] as usize;
         let d = self.dirs[self.head];
@@ -639,22 +640,23 @@ impl Planner {
 
     /// `_process_obs`: OR the cells visible in the agent's view into the mask.
     fn process_obs(&mut self, w: &MiniGrid) {
+        // `gen_obs_grid`'s visibility mask, computed from the world cells in view.
+        let mut cells = [NONE; 49];
         let mut opaque = [false; 49];
         for vx in 0..VIEW {
             for vy in 0..VIEW {
-                opaque[(vx * VIEW + vy) as usize] =
-                    !w.cell_see_behind(w.grid.get(w.view_to_world(vx, vy)));
+                let k = (vx * VIEW + vy) as usize;
+                let p = w.view_to_world(vx, vy);
+                if let Some(c) = self.idx(p) {
+                    cells[k] = c as u32;
+                }
+                opaque[k] = !w.cell_see_behind(w.grid.get(p));
             }
         }
-        // `gen_obs_grid`'s mask: the agent's own cell (empty or an open door) never blocks.
         let mask = process_vis(&opaque);
-        for vx in 0..VIEW {
-            for vy in 0..VIEW {
-                if mask[(vx * VIEW + vy) as usize] {
-                    if let Some(c) = self.idx(w.view_to_world(vx, vy)) {
-                        self.vis[c] = true;
-                    }
-                }
+        for k in 0..49 {
+            if mask[k] && cells[k] != NONE {
+                self.vis[cells[k] as usize] = true;
             }
         }
         self.invalidate();
@@ -756,7 +758,7 @@ impl Planner {
         if desc.obj_set.is_empty() {
             return Err(format!(
                 "assert len(obj_desc.obj_set) > 0 (no object matches the description {})",
-                describe_spec(&desc.spec)
+                super::instr::describe(&desc.spec)
             ));
         }
         let mut best_distance = 999;
@@ -890,10 +892,6 @@ fn in_view(w: &MiniGrid, p: Pos) -> bool {
     (0..VIEW).contains(&vx) && (0..VIEW).contains(&vy)
 }
 
-fn describe_spec(d: &DescSpec) -> String {
-    super::instr::describe(d)
-}
-
 /// `steppable(cell)` in GoNextTo: empty or an open door.
 fn steppable(w: &MiniGrid, c: Cell) -> bool {
     c == Cell::Empty || w.cell_can_overlap(c)
@@ -901,6 +899,19 @@ fn steppable(w: &MiniGrid, c: Cell) -> bool {
 
 /// The BabyAI expert bot. Create it right after the episode starts, then call
 /// [`Bot::replan`] once per step with the action actually taken.
+///
+/// ```
+/// use lcsd::env::babyai::bot::{solve, Bot};
+/// use lcsd::env::babyai::levels::{generate, Level};
+///
+/// let mut env = generate(Level::from_name("BabyAI-GoToLocal-v0").unwrap(), 0).env;
+/// // By hand: a = bot.replan(last); env.step(a); last = a (what `solve` does).
+/// let mut bot = Bot::new(&env);
+/// let first = bot.replan(&env, None).unwrap();
+/// println!("{first}: {:?}", bot.stack_summary(&env));
+/// let run = solve(&mut env).unwrap();
+/// assert!(run.success);
+/// ```
 #[derive(Clone, Debug)]
 pub struct Bot {
     planner: Planner,
@@ -965,7 +976,7 @@ impl Bot {
         self.stack.len()
     }
 
-    /// `(replan calls, full searches run)`.
+    /// `(replan calls, searches started)` (the port's own counters, not Python's `bfs_counter`).
     pub fn stats(&self) -> (u64, u64) {
         (self.replans, self.planner.searches)
     }
@@ -1749,6 +1760,7 @@ mod tests {
 
     /// A literal transcription of Python's `_breadth_first_search` / `_shortest_path` (list queue,
     /// duplicates queued, visited at dequeue, dict `previous_pos`), to check the fast version.
+    #[allow(clippy::collapsible_match)] // an open door must not fall through to the blocker arm
     fn python_shortest_path(
         w: &MiniGrid,
         vis: &[bool],
@@ -2022,6 +2034,131 @@ mod tests {
                 Action::Forward
             ]
         );
+    }
+
+    /// Two 8x8 rooms side by side (15x8, wall x = 7), as `RoomLayout::new(8, 1, 2)`.
+    fn two_rooms(agent: (i32, i32), dir: u8) -> MiniGrid {
+        let mut w = MiniGrid::new(15, 8);
+        w.grid.wall_rect(0, 0, 15, 8);
+        w.grid.vert_wall(7, 0, 8);
+        w.agent_pos = Pos::new(agent.0, agent.1);
+        w.agent_dir = dir;
+        w
+    }
+
+    /// Runs the demo protocol; returns the actions, the stacks (as JSON) after each replan and
+    /// whether the mission succeeded.
+    fn run_recorded(w: MiniGrid, spec: InstrSpec) -> (Vec<u8>, Vec<String>, bool) {
+        let mut env = BabyAiEnv::start(w, RoomLayout::new(8, 1, 2), spec, Some(128));
+        let mut stacks = Vec::new();
+        let run = solve_with(&mut env, |e, b, _| {
+            let s: Vec<_> = b.stack_summary(e).iter().map(|s| s.to_json()).collect();
+            stacks.push(serde_json::Value::Array(s).to_string());
+        })
+        .unwrap();
+        let actions = run.actions.iter().map(|a| a.index()).collect();
+        (actions, stacks, run.success)
+    }
+
+    fn desc(t: ObjType, c: Color) -> DescSpec {
+        DescSpec::new(Some(t), Some(c), None)
+    }
+
+    // Expected actions and stacks below come from MiniGrid's bot on the same grids.
+
+    #[test]
+    fn locked_door_fetches_the_key_then_unlocks() {
+        let mut w = two_rooms((3, 3), 0);
+        put(
+            &mut w,
+            WorldObj::door(Color::Red, DoorState::Locked),
+            (7, 3),
+        );
+        put(&mut w, WorldObj::new(ObjType::Key, Color::Red), (2, 5));
+        put(&mut w, WorldObj::new(ObjType::Ball, Color::Blue), (5, 1));
+        let (actions, stacks, success) =
+            run_recorded(w, InstrSpec::Open(desc(ObjType::Door, Color::Red)));
+        assert!(success);
+        assert_eq!(actions, [1, 2, 2, 1, 3, 1, 2, 2, 1, 2, 2, 2, 5]);
+        assert_eq!(
+            stacks[0],
+            r#"[["Open",null,null],["GoNextTo",{"obj":["door","red",[7,3]]},"Open"],["Pickup",null,null],["GoNextTo",{"desc":["key","red",null]},null],["Explore",null,null],["GoNextTo",{"pos":[2,3]},"Explore"]]"#
+        );
+        assert_eq!(stacks[12], r#"[["Open",null,"Unlock"]]"#);
+    }
+
+    #[test]
+    fn blocker_is_moved_while_carrying() {
+        // Put the green ball next to the grey key; a box in the doorway's exit blocks the way.
+        let mut w = two_rooms((3, 5), 3);
+        put(
+            &mut w,
+            WorldObj::door(Color::Yellow, DoorState::Open),
+            (7, 3),
+        );
+        put(&mut w, WorldObj::new(ObjType::Ball, Color::Green), (2, 2));
+        put(&mut w, WorldObj::new(ObjType::Box, Color::Purple), (8, 3));
+        put(&mut w, WorldObj::new(ObjType::Key, Color::Grey), (11, 3));
+        let spec = InstrSpec::PutNext {
+            mv: desc(ObjType::Ball, Color::Green),
+            fixed: desc(ObjType::Key, Color::Grey),
+        };
+        let (actions, stacks, success) = run_recorded(w, spec);
+        assert!(success);
+        #[rustfmt::skip]
+        let want = [
+            2, 2, 2, 0, 3, 0, 0, 2, 2, 2, 1, 2, 0, 2, 1, 1, 2, 4, 1, 1, 2, 3, 1, 1, 2, 1, 2, 0, 2,
+            2, 0, 4, 0, 2, 1, 3, 2, 0, 2, 2, 2, 2, 4,
+        ];
+        assert_eq!(actions, want);
+        // Drop the ball at (5, 3), move the box to (4, 3), take the ball back.
+        assert_eq!(
+            stacks[14],
+            r#"[["Drop",null,null],["GoNextTo",{"desc":["key","grey",null]},"PutNext"],["Pickup",null,null],["GoNextTo",{"pos":[5,3]},null],["Drop",null,null],["GoNextTo",{"pos":[4,3]},null],["Pickup",null,null],["GoNextTo",{"pos":[8,3]},null],["Drop",null,null],["GoNextTo",{"pos":[5,3]},null]]"#
+        );
+        assert_eq!(
+            stacks[5],
+            r#"[["Drop",null,null],["GoNextTo",{"desc":["key","grey",null]},"PutNext"],["Explore",null,null],["GoNextTo",{"pos":[3,6]},"Explore"]]"#
+        );
+    }
+
+    #[test]
+    fn open_door_is_closed_then_opened() {
+        let mut w = two_rooms((5, 3), 0);
+        put(&mut w, WorldObj::door(Color::Red, DoorState::Open), (7, 3));
+        let (actions, stacks, success) =
+            run_recorded(w, InstrSpec::Open(desc(ObjType::Door, Color::Red)));
+        assert!(success);
+        assert_eq!(actions, [2, 5, 5]);
+        assert_eq!(stacks[1], r#"[["Open",null,null],["Close",null,null]]"#);
+        assert_eq!(stacks[2], r#"[["Open",null,null]]"#);
+    }
+
+    #[test]
+    fn reused_bot_matches_fresh_bots() {
+        let mut a = two_rooms((3, 3), 0);
+        put(
+            &mut a,
+            WorldObj::door(Color::Red, DoorState::Locked),
+            (7, 3),
+        );
+        put(&mut a, WorldObj::new(ObjType::Key, Color::Red), (2, 5));
+        let a = BabyAiEnv::start(
+            a,
+            RoomLayout::new(8, 1, 2),
+            InstrSpec::Open(desc(ObjType::Door, Color::Red)),
+            Some(128),
+        );
+        let mut b = room((1, 1), 0);
+        put(&mut b, WorldObj::new(ObjType::Ball, Color::Red), (4, 3));
+        let b = env_with(b, InstrSpec::GoTo(desc(ObjType::Ball, Color::Red)));
+        let mut bot = Bot::new(&b);
+        for env in [&a, &b, &a, &a, &b] {
+            let fresh = solve(&mut env.clone()).unwrap();
+            let reused = solve_with_bot(&mut bot, &mut env.clone(), |_, _, _| {}).unwrap();
+            assert_eq!(fresh.actions, reused.actions);
+            assert!(reused.success);
+        }
     }
 
     #[test]

@@ -1,9 +1,9 @@
 //! Writing snapshot records from our own generator and bot (`lcsd babyai snapshot`), so users can
 //! save and share scenarios in the same format as the MiniGrid reference records.
 
-use super::bot::{Bot, BotError};
+use super::bot::Bot;
 use super::levels::{generate, Level};
-use super::replay::{grid_diff, hex_lower, seq_status_json};
+use super::replay::{grid_diff, hex_lower, python_exception, seq_status_json};
 use super::snapshot::{
     carry_to_rec, cells_to_rec, grid_to_rec, image_to_rec, instr_to_rec, FinalRec, InitRec, ObsRec,
     Record, StepRec,
@@ -53,7 +53,10 @@ pub fn record_env(
         let a = match bot.replan(&env, last) {
             Ok(a) => a,
             Err(e) => {
-                outcome = format!("bot_exception:{}", python_exception(&e));
+                outcome = match python_exception(&e) {
+                    "Hang" => "bot_hang".to_string(),
+                    t => format!("bot_exception:{t}"),
+                };
                 exception = Some(e.to_string());
                 break;
             }
@@ -125,6 +128,17 @@ pub fn record_env(
         }
     }
     let w = &start.world;
+    let last_rec = last_rec.or_else(|| {
+        Some(FinalRec {
+            t: 0,
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            agent_pos: [w.agent_pos.x, w.agent_pos.y],
+            agent_dir: w.agent_dir,
+            carrying: carry_to_rec(w),
+        })
+    });
     Record {
         level: level.to_string(),
         seed,
@@ -164,13 +178,3 @@ pub fn record_env(
     }
 }
 
-/// The Python exception type MiniGrid's bot would raise for this error.
-fn python_exception(e: &BotError) -> &'static str {
-    match e {
-        BotError::Assertion { .. } | BotError::NothingToExplore { .. } => "AssertionError",
-        BotError::DisappearedBox { .. } => "DisappearedBoxError",
-        BotError::NoTarget { .. } => "TypeError",
-        BotError::NoPreviousState { .. } => "AttributeError",
-        _ => "BotError",
-    }
-}

@@ -2,7 +2,7 @@
 //! matches, mission, `max_steps` and first observation, then drive the episode (with our bot, or with
 //! the recorded actions to test the environment alone) and compare every recorded field per step.
 
-use super::env::BabyAiEnv;
+use super::env::{BabyAiEnv, StepResult};
 use super::snapshot::{self, carry_to_rec, image_from_rec, CarryRec, Record};
 use crate::env::grid::{Action, Image};
 use sha2::{Digest, Sha256};
@@ -50,6 +50,11 @@ fn div_s(step: usize, field: &str, expected: String, got: String) -> Divergence 
 pub trait ActionSource {
     /// `last` is the action taken on the previous step (None at the start).
     fn next_action(&mut self, env: &BabyAiEnv, last: Option<Action>) -> Result<Action, String>;
+    /// Whether `err` (from `next_action`) is the failure a record's `outcome` describes
+    /// (`bot_exception:<PythonType>` or `bot_hang`).
+    fn failure_matches(&self, _outcome: &str, _err: &str) -> bool {
+        true
+    }
     /// The subgoal stack after the last `next_action`, in the record's `bot_stack` form, if known.
     fn stack(&self, _env: &BabyAiEnv) -> Option<serde_json::Value> {
         None
@@ -128,9 +133,32 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     let mut last = None;
     let mut actions = Vec::new();
     let mut rewards_nonzero = Vec::new();
-    let mut result = None;
-    let max = rec.actions.len().max(1) + 10_000;
+    let mut last_step: Option<StepResult> = None;
+    // MiniGrid's bot itself failed on this record (an exception, or a replan that never returned):
+    // our source must fail at the same point.
+    let reference_failed = rec.outcome.starts_with("bot_exception") || rec.outcome == "bot_hang";
+    let max = rec.actions.len() + if reference_failed { 1 } else { 10_000 };
+    let mut ended = false;
     for t in 1..=max {
+        if reference_failed && t == rec.actions.len() + 1 {
+            match src.next_action(&env, last) {
+                Err(e) if src.failure_matches(&rec.outcome, &e) => {
+                    ended = true;
+                    break;
+                }
+                Err(e) => {
+                    return Err(div_s(t, "bot failure", rec.outcome.clone(), e));
+                }
+                Ok(a) => {
+                    return Err(div_s(
+                        t,
+                        "action",
+                        format!("the reference bot failed here ({})", rec.outcome),
+                        format!("{} ({})", a.index(), a.name()),
+                    ))
+                }
+            }
+        }
         let a = src
             .next_action(&env, last)
             .map_err(|e| div(t, "action", rec.actions.get(t - 1), format!("error: {e}")))?;
@@ -156,6 +184,7 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
         };
         let r = env.step(a);
         last = Some(a);
+        last_step = Some(r);
         actions.push(a.index());
         if r.reward != 0.0 {
             rewards_nonzero.push((t as u32, r.reward));
@@ -163,68 +192,37 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
         let obs = env.obs();
         image_hasher(&obs, &mut hasher);
         if let Some(s) = rec.steps.as_ref().and_then(|s| s.get(t - 1)) {
-            if s.t != env.world.step_count {
-                return Err(div(t, "t", s.t, env.world.step_count));
-            }
-            if s.reward.to_bits() != r.reward.to_bits() {
-                return Err(div(t, "reward", s.reward, r.reward));
-            }
-            if s.terminated != r.terminated {
-                return Err(div(t, "terminated", s.terminated, r.terminated));
-            }
-            if s.truncated != r.truncated {
-                return Err(div(t, "truncated", s.truncated, r.truncated));
-            }
-            let pos = [env.world.agent_pos.x, env.world.agent_pos.y];
-            if s.agent_pos != pos {
-                return Err(div(t, "agent_pos", s.agent_pos, pos));
-            }
-            if s.agent_dir != env.world.agent_dir {
-                return Err(div(t, "agent_dir", s.agent_dir, env.world.agent_dir));
-            }
-            if !carry_eq(&s.carrying, &carry_to_rec(&env.world)) {
-                return Err(div(t, "carrying", &s.carrying, carry_to_rec(&env.world)));
-            }
-            if let Some(es) = &s.seq_status {
-                let got = seq_status_json(&env);
-                if *es != got {
-                    return Err(div_s(t, "seq_status", es.to_string(), got.to_string()));
-                }
-            }
-            if let (Some(es), Some(gs)) = (&s.bot_stack, src.stack(&env)) {
-                if *es != gs {
-                    return Err(div_s(t, "bot_stack", es.to_string(), gs.to_string()));
-                }
-            }
-            if let Some(gd) = &s.grid_diff {
-                let got = grid_diff(&before, &env.world.encode_grid(), env.world.grid.height);
-                if *gd != got {
-                    return Err(div(t, "grid_diff", gd, got));
-                }
-            }
-            let exp = image_from_rec(&s.image).map_err(|e| div(t, "image", "7x7x3", e))?;
-            if exp != obs {
-                return Err(image_div(t, "image", &exp, &obs));
-            }
+            check_step(t, s, &env, &r, &obs, &before, &*src)?;
         }
         if r.terminated || r.truncated {
-            result = Some((t, r));
+            if reference_failed {
+                return Err(div_s(
+                    t,
+                    "episode",
+                    format!("the reference bot failed ({})", rec.outcome),
+                    "the episode ended".into(),
+                ));
+            }
+            ended = true;
             break;
         }
     }
-    let Some((steps, r)) = result else {
+    let steps = actions.len();
+    if !ended {
         return Err(div(max, "episode", "termination", "still running"));
-    };
+    }
     if actions.len() != rec.actions.len() {
         return Err(div(steps, "num_steps", rec.actions.len(), actions.len()));
     }
+    let reward = last_step.map_or(0.0, |r| r.reward);
     if let Some(f) = &rec.final_state {
         let pos = [env.world.agent_pos.x, env.world.agent_pos.y];
+        let (term, trunc) = last_step.map_or((false, false), |r| (r.terminated, r.truncated));
         let got = (
             env.world.step_count,
-            r.reward.to_bits(),
-            r.terminated,
-            r.truncated,
+            reward.to_bits(),
+            term,
+            trunc,
             pos,
             env.world.agent_dir,
         );
@@ -241,7 +239,7 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
                 steps,
                 "final (t, reward, terminated, truncated, agent_pos, agent_dir)",
                 (f.t, f.reward, f.terminated, f.truncated, f.agent_pos, f.agent_dir),
-                (got.0, r.reward, got.2, got.3, got.4, got.5),
+                (got.0, reward, got.2, got.3, got.4, got.5),
             ));
         }
         if !carry_eq(&f.carrying, &carry_to_rec(&env.world)) {
@@ -271,8 +269,64 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     }
     Ok(ReplayOk {
         steps,
-        success: r.reward > 0.0,
+        success: reward > 0.0,
     })
+}
+
+/// Compares one detailed step record with our state after that step.
+fn check_step(
+    t: usize,
+    s: &super::snapshot::StepRec,
+    env: &BabyAiEnv,
+    r: &StepResult,
+    obs: &Image,
+    before: &[u8],
+    src: &dyn ActionSource,
+) -> Result<(), Divergence> {
+    if s.t != env.world.step_count {
+        return Err(div(t, "t", s.t, env.world.step_count));
+    }
+    if s.reward.to_bits() != r.reward.to_bits() {
+        return Err(div(t, "reward", s.reward, r.reward));
+    }
+    if s.terminated != r.terminated {
+        return Err(div(t, "terminated", s.terminated, r.terminated));
+    }
+    if s.truncated != r.truncated {
+        return Err(div(t, "truncated", s.truncated, r.truncated));
+    }
+    let pos = [env.world.agent_pos.x, env.world.agent_pos.y];
+    if s.agent_pos != pos {
+        return Err(div(t, "agent_pos", s.agent_pos, pos));
+    }
+    if s.agent_dir != env.world.agent_dir {
+        return Err(div(t, "agent_dir", s.agent_dir, env.world.agent_dir));
+    }
+    if !carry_eq(&s.carrying, &carry_to_rec(&env.world)) {
+        return Err(div(t, "carrying", &s.carrying, carry_to_rec(&env.world)));
+    }
+    if let Some(es) = &s.seq_status {
+        let got = seq_status_json(env);
+        if *es != got {
+            return Err(div_s(t, "seq_status", es.to_string(), got.to_string()));
+        }
+    }
+    if let (Some(es), Some(gs)) = (&s.bot_stack, src.stack(env)) {
+        if *es != gs {
+            return Err(div_s(t, "bot_stack", es.to_string(), gs.to_string()));
+        }
+    }
+    if let Some(gd) = &s.grid_diff {
+        let got = grid_diff(before, &env.world.encode_grid(), env.world.grid.height);
+        if *gd != got {
+            return Err(div(t, "grid_diff", gd, got));
+        }
+    }
+    let exp = image_from_rec(&s.image).map_err(|e| div(t, "image", "7x7x3", e))?;
+    if exp != *obs {
+        return Err(image_div(t, "image", &exp, obs));
+    }
+    Ok(())
 }
 
 /// `seq_status` of the record format: pre-order `[a_done, b_done]`, `false` when never evaluated.
@@ -327,6 +381,19 @@ pub fn hex_lower(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The Python exception MiniGrid's bot raises where ours returns this error (`Hang` where the
+/// Python bot loops forever inside `replan`).
+pub fn python_exception(e: &super::bot::BotError) -> &'static str {
+    use super::bot::BotError;
+    match e {
+        BotError::Assertion { .. } | BotError::NothingToExplore { .. } => "AssertionError",
+        BotError::DisappearedBox { .. } => "DisappearedBoxError",
+        BotError::NoTarget { .. } => "TypeError",
+        BotError::NoPreviousState { .. } => "AttributeError",
+        BotError::ReplanLoop { .. } => "Hang",
+    }
+}
+
 /// Our expert bot as an action source (created on the first call, from the start state).
 #[derive(Default)]
 pub struct BotSource {
@@ -338,7 +405,16 @@ impl ActionSource for BotSource {
         let bot = self
             .bot
             .get_or_insert_with(|| super::bot::Bot::new(env));
-        bot.replan(env, last).map_err(|e| e.to_string())
+        bot.replan(env, last)
+            .map_err(|e| format!("{}: {e}", python_exception(&e)))
+    }
+
+    fn failure_matches(&self, outcome: &str, err: &str) -> bool {
+        let kind = err.split(':').next().unwrap_or("");
+        match outcome.strip_prefix("bot_exception:") {
+            Some(t) => t == kind,
+            None => outcome == "bot_hang" && kind == "Hang",
+        }
     }
 
     fn stack(&self, env: &BabyAiEnv) -> Option<serde_json::Value> {
