@@ -44,6 +44,13 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
+    // Die quietly on a closed pipe (`lcsd ... | head`) like other command-line tools, instead of
+    // panicking on the failed write.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let res: Result<ExitCode> = match cli.cmd {
         Some(Cmd::Babyai { cmd }) => cli_babyai::run(cmd),
@@ -61,22 +68,32 @@ fn main() -> ExitCode {
     }
 }
 
-/// `lcsd` with no arguments: the main job on the bundled sample data.
+/// `lcsd` with no arguments: the main job on the bundled sample data. For now (the explorer UI is
+/// not built yet) it checks the bundled showcase episodes against MiniGrid's recorded ones with
+/// our bot and summarises the bundled demonstration dataset.
 fn main_job() -> Result<ExitCode> {
     let root = std::path::Path::new("sample_data");
-    if !root.exists() {
+    if !root.join("snapshots").exists() {
         anyhow::bail!(
             "sample_data/ not found in {}: run `lcsd` from the repository root, or see `lcsd --help`",
             std::env::current_dir()?.display()
         );
     }
-    let snaps: Vec<_> = std::fs::read_dir(root.join("snapshots"))?
+    let mut snaps: Vec<_> = std::fs::read_dir(root.join("snapshots"))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.to_string_lossy().contains(".jsonl"))
         .collect();
-    println!(
-        "lcsd: replaying the bundled snapshot records in sample_data/snapshots ({} files)",
-        snaps.len()
-    );
-    cli_babyai::replay(&snaps, cli_babyai::Driver::Bot, false)
+    snaps.sort();
+    println!("== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes (sample_data/snapshots)");
+    let code = cli_babyai::replay(&snaps, cli_babyai::Driver::Bot, false)?;
+    println!();
+    println!("== the bundled demonstration dataset (sample_data/gotoseq-100)");
+    cli_data::run(cli_data::DataCmd::Info {
+        dir: root.join("gotoseq-100"),
+        json: false,
+        no_verify: false,
+    })?;
+    println!();
+    println!("next: `lcsd gen --level GoToSeq --episodes 10000 --out data/gotoseq` makes the paper's dataset; `lcsd --help` lists every command");
+    Ok(code)
 }

@@ -122,20 +122,13 @@ pub fn as_images(bytes: &[u8]) -> Option<&[Image]> {
     if bytes.len() % IMAGE_BYTES != 0 {
         return None;
     }
-    let n = bytes.len() / IMAGE_BYTES;
-    // SAFETY: `[u8; IMAGE_BYTES]` has size IMAGE_BYTES and alignment 1, exactly the layout of
-    // IMAGE_BYTES consecutive `u8`s, and every bit pattern is valid. `bytes` covers
-    // `n * IMAGE_BYTES` initialised bytes, and the result borrows `bytes`, so it cannot outlive
-    // them. (`<[u8]>::as_chunks` does the same safely but needs Rust 1.88; the crate's MSRV is
-    // 1.85.)
-    Some(unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast::<Image>(), n) })
+    let (images, rest) = bytes.as_chunks::<IMAGE_BYTES>();
+    rest.is_empty().then_some(images)
 }
 
 /// The flat bytes of `images` (the inverse of [`as_images`]).
 pub fn images_as_bytes(images: &[Image]) -> &[u8] {
-    // SAFETY: as in `as_images`: a slice of `[u8; N]` is `len * N` contiguous initialised bytes
-    // with alignment 1.
-    unsafe { std::slice::from_raw_parts(images.as_ptr().cast::<u8>(), images.len() * IMAGE_BYTES) }
+    images.as_flattened()
 }
 
 #[cfg(test)]

@@ -713,10 +713,10 @@ impl Planner {
             .plain
             .first_accepted(0, w, &self.vis, false, &mut accept)
         {
-            // Accepting the agent's own cell gives the falsy path `[]`, which makes
-            // `_shortest_path` try the blocker search, seeded with that one cell: same cell again.
+            // Accepting the agent's own cell gives the path `[]` (the BFS path `[start]` is truthy,
+            // so `_shortest_path` does not retry with blockers).
             let c = self.plain.order[k] as usize;
-            return Some(self.hit(&self.plain, c, k == 0 && try_with_blockers));
+            return Some(self.hit(&self.plain, c, false));
         }
         if !try_with_blockers {
             return None;
@@ -736,7 +736,7 @@ impl Planner {
         let t = self.idx(target)?;
         self.plain(w);
         if self.plain.reach(t, w, &self.vis, false) {
-            return Some(self.hit(&self.plain, t, t == self.start && try_with_blockers));
+            return Some(self.hit(&self.plain, t, false));
         }
         if !try_with_blockers {
             return None;
@@ -1049,6 +1049,9 @@ impl Bot {
     /// `replan(action_taken)`: update the map, adjust the plan to the action taken (`None`: the
     /// bot's own suggestion, or the first call) and suggest the next action (`done` when the stack
     /// is empty).
+    ///
+    /// # Panics
+    /// If `env`'s grid is not the size of the one the bot was made (or last reset) for.
     pub fn replan(
         &mut self,
         env: &BabyAiEnv,
@@ -1720,10 +1723,10 @@ mod tests {
         // The ball itself is found by the plain search (accepted before the blocker test).
         let b = p.find_pos(&w, Pos::new(4, 3), true).unwrap();
         assert_eq!((b.len, b.with_blockers), (2, false));
-        // Accepting the agent's cell: empty path, and with blockers allowed it counts as a
-        // blocker path (Python retries with blockers on the falsy `[]`).
+        // Accepting the agent's cell: the empty path, found without blockers (the BFS path
+        // `[start]` is truthy, so no retry), e.g. a door the agent stands in.
         let s = p.find_pos(&w, Pos::new(2, 3), true).unwrap();
-        assert_eq!((s.len, s.first, s.with_blockers), (0, None, true));
+        assert_eq!((s.len, s.first, s.with_blockers), (0, None, false));
         let s = p.find_pos(&w, Pos::new(2, 3), false).unwrap();
         assert_eq!((s.len, s.first, s.with_blockers), (0, None, false));
     }
@@ -1813,7 +1816,7 @@ mod tests {
         };
         let (mut path, mut finish, prev, keys) = bfs(vec![(w.agent_pos, w.dir_vec())], false);
         let mut with_blockers = false;
-        if path.as_ref().is_none_or(|p| p.len() <= 1) && try_with_blockers {
+        if path.is_none() && try_with_blockers {
             with_blockers = true;
             let (p2, f2, _, _) = bfs(keys.iter().map(|&k| (k, Pos::new(1, 0))).collect(), true);
             finish = f2;
