@@ -28,17 +28,29 @@ fn fixture(name: &str) -> PathBuf {
 #[test]
 fn replay_passes_on_the_detailed_fixtures() {
     let files: Vec<String> = [
-        "GoToLocal", "PutNextLocal", "Pickup", "GoToSeq", "SynthSeq", "BossLevel",
+        "GoToLocal",
+        "PutNextLocal",
+        "Pickup",
+        "GoToSeq",
+        "SynthSeq",
+        "BossLevel",
     ]
     .iter()
-    .map(|l| fixture(&format!("{l}.detailed.jsonl.gz")).display().to_string())
+    .map(|l| {
+        fixture(&format!("{l}.detailed.jsonl.gz"))
+            .display()
+            .to_string()
+    })
     .collect();
     let mut args = vec!["babyai", "replay"];
     args.extend(files.iter().map(String::as_str));
     let o = lcsd(&args);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
-    assert!(t.contains("BabyAI-BossLevel-v0") && t.contains("all 72 records match"), "{t}");
+    assert!(
+        t.contains("BabyAI-BossLevel-v0") && t.contains("all 72 records match"),
+        "{t}"
+    );
 }
 
 #[test]
@@ -65,10 +77,19 @@ fn replay_reports_the_first_divergence_and_fails() {
     let o = lcsd(&["babyai", "replay", path.to_str().unwrap()]);
     let t = text(&o);
     assert_eq!(o.status.code(), Some(1), "{t}");
-    assert!(t.contains("edited.jsonl:1:") && t.contains("step 3: action: expected"), "{t}");
+    assert!(
+        t.contains("edited.jsonl:1:") && t.contains("step 3: action: expected"),
+        "{t}"
+    );
     assert!(t.contains("1 of 2 records diverge"), "{t}");
     // With the recorded actions the environment still follows the record until the image differs.
-    let o = lcsd(&["babyai", "replay", "--actions", "recorded", path.to_str().unwrap()]);
+    let o = lcsd(&[
+        "babyai",
+        "replay",
+        "--actions",
+        "recorded",
+        path.to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
 }
 
@@ -78,9 +99,15 @@ fn malformed_records_name_the_file_line_and_problem() {
         ("unknown_colour.jsonl", "unknown colour 'pink'"),
         ("unknown_colour_index.jsonl", "unknown colour index 7"),
         ("agent_in_wall.jsonl", "inside a wall"),
-        ("ragged_grid.jsonl", "ragged: column 3 has 7 cells, expected height 8"),
+        (
+            "ragged_grid.jsonl",
+            "ragged: column 3 has 7 cells, expected height 8",
+        ),
         ("truncated.jsonl.gz", "truncated gzip"),
-        ("invalid_json.jsonl", "invalid_json.jsonl:2: not a valid snapshot record"),
+        (
+            "invalid_json.jsonl",
+            "invalid_json.jsonl:2: not a valid snapshot record",
+        ),
         ("missing_field.jsonl", "missing field `grid_enc`"),
     ];
     for (file, needle) in cases {
@@ -88,7 +115,10 @@ fn malformed_records_name_the_file_line_and_problem() {
         let o = lcsd(&["babyai", "replay", p.to_str().unwrap()]);
         let t = text(&o);
         assert!(!o.status.success(), "{file}: {t}");
-        assert!(t.contains(file), "{file}: message does not name the file: {t}");
+        assert!(
+            t.contains(file),
+            "{file}: message does not name the file: {t}"
+        );
         assert!(t.contains(needle), "{file}: expected '{needle}' in: {t}");
         assert!(!t.contains("panicked"), "{file}: {t}");
     }
@@ -99,7 +129,10 @@ fn unknown_level_is_a_clear_error() {
     let o = lcsd(&["babyai", "snapshot", "--level", "Bosslevel"]);
     let t = text(&o);
     assert_eq!(o.status.code(), Some(2), "{t}");
-    assert!(t.contains("unknown BabyAI level 'Bosslevel'; did you mean 'BossLevel'?"), "{t}");
+    assert!(
+        t.contains("unknown BabyAI level 'Bosslevel'; did you mean 'BossLevel'?"),
+        "{t}"
+    );
     let o = lcsd(&["gen", "--level", "NoSuchLevel", "--out", "/nonexistent"]);
     assert!(text(&o).contains("unknown BabyAI level 'NoSuchLevel'"));
 }
@@ -109,7 +142,15 @@ fn snapshot_writes_records_that_replay() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("boss.jsonl.gz");
     let o = lcsd(&[
-        "babyai", "snapshot", "--level", "BossLevel", "--seed", "7", "--count", "3", "-o",
+        "babyai",
+        "snapshot",
+        "--level",
+        "BossLevel",
+        "--seed",
+        "7",
+        "--count",
+        "3",
+        "-o",
         out.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
@@ -124,8 +165,17 @@ fn gen_is_deterministic_across_thread_counts_and_info_summarises() {
     for threads in ["1", "2"] {
         let out = dir.path().join(format!("ds{threads}"));
         let o = lcsd(&[
-            "gen", "--level", "GoToLocal", "--episodes", "60", "--seed", "100", "--threads",
-            threads, "--out", out.to_str().unwrap(),
+            "gen",
+            "--level",
+            "GoToLocal",
+            "--episodes",
+            "60",
+            "--seed",
+            "100",
+            "--threads",
+            threads,
+            "--out",
+            out.to_str().unwrap(),
         ]);
         assert!(o.status.success(), "{}", text(&o));
         let m: serde_json::Value =
@@ -139,10 +189,19 @@ fn gen_is_deterministic_across_thread_counts_and_info_summarises() {
     let o = lcsd(&["data", "info", ds.to_str().unwrap()]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
-    assert!(t.contains("BabyAI-GoToLocal-v0") && t.contains("go to OBJ"), "{t}");
+    assert!(
+        t.contains("BabyAI-GoToLocal-v0") && t.contains("go to OBJ"),
+        "{t}"
+    );
     // A second gen into the same directory refuses without --overwrite.
     let o = lcsd(&[
-        "gen", "--level", "GoToLocal", "--episodes", "5", "--out", ds.to_str().unwrap(),
+        "gen",
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "5",
+        "--out",
+        ds.to_str().unwrap(),
     ]);
     assert!(text(&o).contains("--overwrite"), "{}", text(&o));
     // A corrupted data file is reported with the file name.
@@ -155,5 +214,9 @@ fn gen_is_deterministic_across_thread_counts_and_info_summarises() {
     let t = text(&o);
     assert!(!o.status.success() && t.contains("data.safetensors"), "{t}");
     let o = lcsd(&["data", "info", dir.path().join("missing").to_str().unwrap()]);
-    assert!(!o.status.success() && text(&o).contains("manifest.json"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("manifest.json"),
+        "{}",
+        text(&o)
+    );
 }

@@ -138,6 +138,9 @@ fn reference_bot_failures_are_reproduced() {
     }
     // Both kinds of failure are present, so the replay of them above is exercised.
     assert!(seen.get("bot_hang").copied().unwrap_or(0) >= 10, "{seen:?}");
-    assert!(seen.contains_key("bot_exception:AssertionError"), "{seen:?}");
+    assert!(
+        seen.contains_key("bot_exception:AssertionError"),
+        "{seen:?}"
+    );
     assert!(seen.contains_key("truncated"), "{seen:?}");
 }

@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
-use lcsd::env::babyai::replay::{check_record, BotSource, RecordedActions};
 use lcsd::env::babyai::record::record_episode;
+use lcsd::env::babyai::replay::{check_record, BotSource, RecordedActions};
 use lcsd::env::babyai::snapshot::{read_records, write_records, Located};
 use lcsd::env::babyai::Level;
 use rayon::prelude::*;
@@ -72,7 +72,10 @@ pub fn run(cmd: BabyaiCmd) -> Result<ExitCode> {
             out,
         } => snapshot(&level, seed, count, compact, out),
         BabyaiCmd::Levels => {
-            println!("{:<32} {:<20} {:>6} {:>10}", "gym id", "short", "grid", "rooms");
+            println!(
+                "{:<32} {:<20} {:>6} {:>10}",
+                "gym id", "short", "grid", "rooms"
+            );
             for l in Level::ALL {
                 let lay = l.layout();
                 println!(

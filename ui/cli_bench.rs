@@ -12,7 +12,11 @@ pub enum BenchCmd {
     /// single-threaded and on all cores, with the ratio to MiniGrid 3.2.0's figures.
     Env {
         /// Levels to measure (comma-separated).
-        #[arg(long, default_value = "GoToLocal,GoToSeq,SynthSeq,BossLevel", value_delimiter = ',')]
+        #[arg(
+            long,
+            default_value = "GoToLocal,GoToSeq,SynthSeq,BossLevel",
+            value_delimiter = ','
+        )]
         levels: Vec<String>,
         /// Seconds per timed run.
         #[arg(long, default_value_t = 1.0)]

@@ -101,7 +101,8 @@ pub fn gen(a: GenArgs) -> Result<ExitCode> {
         "generation_seconds": gen_s,
         "threads": threads,
     });
-    let mut w = DatasetWriter::with_capacity(meta, out.episodes.len(), steps).overwrite(a.overwrite);
+    let mut w =
+        DatasetWriter::with_capacity(meta, out.episodes.len(), steps).overwrite(a.overwrite);
     for e in &out.episodes {
         w.push(e)?;
     }

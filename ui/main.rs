@@ -84,7 +84,9 @@ fn main_job() -> Result<ExitCode> {
         .filter(|p| p.to_string_lossy().contains(".jsonl"))
         .collect();
     snaps.sort();
-    println!("== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes (sample_data/snapshots)");
+    println!(
+        "== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes (sample_data/snapshots)"
+    );
     let code = cli_babyai::replay(&snaps, cli_babyai::Driver::Bot, false)?;
     println!();
     println!("== the bundled demonstration dataset (sample_data/gotoseq-100)");

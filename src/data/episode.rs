@@ -119,9 +119,6 @@ impl EpisodeView<'_> {
 /// Views `bytes` as whole observation images; `None` unless `bytes.len()` is a multiple of
 /// [`IMAGE_BYTES`].
 pub fn as_images(bytes: &[u8]) -> Option<&[Image]> {
-    if bytes.len() % IMAGE_BYTES != 0 {
-        return None;
-    }
     let (images, rest) = bytes.as_chunks::<IMAGE_BYTES>();
     rest.is_empty().then_some(images)
 }

@@ -84,7 +84,8 @@ pub fn generate_demos(
                 |bot, k| {
                     let seed = cfg.seed + k;
                     let bot = bot.get_or_insert_with(|| Bot::new(&generate(level, seed).env));
-                    let r = demo_episode(level, seed, bot).map_err(|reason| FailedSeed { seed, reason });
+                    let r = demo_episode(level, seed, bot)
+                        .map_err(|reason| FailedSeed { seed, reason });
                     on_done();
                     r
                 },

@@ -27,12 +27,12 @@ pub use dataset::Dataset;
 pub use episode::{as_images, images_as_bytes, Episode, EpisodeView, Image};
 pub use episode::{ACTION_NAMES, IMAGE_BYTES, NUM_ACTIONS, NUM_DIRECTIONS};
 pub use error::DataError;
-pub use generate::{demo_episode, generate_demos, FailedSeed, GenConfig, GenOutput};
 pub use format::{write_dataset, DatasetMeta, DatasetSummary, DatasetWriter};
 pub use format::{
     T_ACTIONS, T_DIRECTIONS, T_EPISODE_MAX_STEPS, T_EPISODE_OFFSETS, T_EPISODE_SEEDS,
     T_EPISODE_SUCCESS, T_INSTRUCTIONS, T_INSTRUCTION_OFFSETS, T_OBSERVATIONS,
 };
+pub use generate::{demo_episode, generate_demos, FailedSeed, GenConfig, GenOutput};
 pub use info::{instruction_template, DatasetInfo, CONNECTIVES, LENGTH_BINS, TOP_TEMPLATES};
 pub use info::{ActionCount, ConnectiveCount, LengthBin, LengthStats, TemplateCount};
 pub use manifest::{seeds_overlap, EvalSeedPolicy, Manifest, SeedSet, TensorSpec};

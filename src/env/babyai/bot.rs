@@ -2138,6 +2138,18 @@ mod tests {
     }
 
     #[test]
+    fn standing_in_the_target_doorway_steps_away_first() {
+        // The agent stands in the open red door, facing the wall: `_find_obj_pos` gives distance
+        // 0 -> 2 for it, GoNextTo steps away to the right (forward is a wall), then turns back.
+        let mut w = two_rooms((7, 3), 3);
+        put(&mut w, WorldObj::door(Color::Red, DoorState::Open), (7, 3));
+        let (actions, _, success) =
+            run_recorded(w, InstrSpec::GoTo(desc(ObjType::Door, Color::Red)));
+        assert!(success);
+        assert_eq!(actions, [1, 2, 1, 1]);
+    }
+
+    #[test]
     fn reused_bot_matches_fresh_bots() {
         let mut a = two_rooms((3, 3), 0);
         put(

@@ -36,9 +36,13 @@ impl Loc {
 impl FromStr for Loc {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Loc::ALL.iter().copied().find(|l| l.name() == s).ok_or_else(|| {
-            format!("unknown location '{s}' (expected one of: left, right, front, behind)")
-        })
+        Loc::ALL
+            .iter()
+            .copied()
+            .find(|l| l.name() == s)
+            .ok_or_else(|| {
+                format!("unknown location '{s}' (expected one of: left, right, front, behind)")
+            })
     }
 }
 
@@ -168,7 +172,10 @@ pub enum InstrSpec {
     GoTo(DescSpec),
     Open(DescSpec),
     Pickup(DescSpec),
-    PutNext { mv: DescSpec, fixed: DescSpec },
+    PutNext {
+        mv: DescSpec,
+        fixed: DescSpec,
+    },
     /// "A, then B".
     Before(Box<InstrSpec>, Box<InstrSpec>),
     /// "A after you B" (B first).
@@ -523,7 +530,11 @@ fn verify_leaf(l: &mut Leaf, descs: &[ObjDesc], w: &MiniGrid, action: Action) ->
                     continue;
                 }
                 let pa = w.obj(a).cur_pos;
-                if descs[fixed].obj_poss.iter().any(|&pb| pa.manhattan(pb) == 1) {
+                if descs[fixed]
+                    .obj_poss
+                    .iter()
+                    .any(|&pb| pa.manhattan(pb) == 1)
+                {
                     return Status::Success;
                 }
             }
@@ -729,10 +740,16 @@ mod tests {
         let b = InstrSpec::Pickup(d(ObjType::Ball, Some(Color::Red), None));
         let spec = InstrSpec::After(Box::new(a), Box::new(b));
         let mut env = BabyAiEnv::start(w, layout, spec, None);
-        assert_eq!(env.mission, "go to the red ball after you pick up the red ball");
+        assert_eq!(
+            env.mission,
+            "go to the red ball after you pick up the red ball"
+        );
         // Facing the ball does not count: the pickup must come first.
         assert_eq!(env.step(Action::Forward).status, Status::Continue);
-        assert_eq!(env.instr.seq_status(), vec![[Status::NotRun, Status::Continue]]);
+        assert_eq!(
+            env.instr.seq_status(),
+            vec![[Status::NotRun, Status::Continue]]
+        );
         // After the pickup, the ball's old position still counts for GoTo (obj_poss is only
         // refreshed after drops), so the same step completes the sequence.
         let r = env.step(Action::Pickup);
@@ -752,7 +769,12 @@ mod tests {
         env.step(Action::Pickup);
         assert!(env.world.carrying.is_some());
         // Walk to (5, 5) facing down so that the drop lands at (5, 6), next to the key at (6, 6).
-        for a in [Action::Forward, Action::Right, Action::Forward, Action::Forward] {
+        for a in [
+            Action::Forward,
+            Action::Right,
+            Action::Forward,
+            Action::Forward,
+        ] {
             assert_eq!(env.step(a).status, Status::Continue);
         }
         assert_eq!(env.world.agent_pos, Pos::new(5, 5));
@@ -772,10 +794,14 @@ mod tests {
     fn spec_checks_refuse_malformed_trees() {
         let door = d(ObjType::Door, None, None);
         assert!(InstrSpec::Pickup(door).check().is_err());
-        assert!(InstrSpec::Open(d(ObjType::Ball, None, None)).check().is_err());
+        assert!(InstrSpec::Open(d(ObjType::Ball, None, None))
+            .check()
+            .is_err());
         let g = InstrSpec::GoTo(door);
         let seq = InstrSpec::Before(Box::new(g.clone()), Box::new(g.clone()));
-        assert!(InstrSpec::And(Box::new(seq.clone()), Box::new(g)).check().is_err());
+        assert!(InstrSpec::And(Box::new(seq.clone()), Box::new(g))
+            .check()
+            .is_err());
         assert!(seq.check().is_ok());
     }
 }

@@ -5,10 +5,10 @@ pub mod bot;
 pub mod env;
 pub mod instr;
 pub mod layout;
-pub mod record;
 pub mod levels;
-pub mod roomgrid;
+pub mod record;
 pub mod replay;
+pub mod roomgrid;
 pub mod snapshot;
 
 pub use bot::{Bot, BotError};

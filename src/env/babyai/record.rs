@@ -63,7 +63,10 @@ pub fn record_env(
         };
         if detailed {
             pending_stack = Some(serde_json::Value::Array(
-                bot.stack_summary(&env).iter().map(|s| s.to_json()).collect(),
+                bot.stack_summary(&env)
+                    .iter()
+                    .map(|s| s.to_json())
+                    .collect(),
             ));
             before = env.world.encode_grid();
         }
@@ -177,4 +180,3 @@ pub fn record_env(
         obs_images_sha256: (!detailed).then(|| hex_lower(&hasher.finalize())),
     }
 }
-

@@ -238,7 +238,14 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
             return Err(div(
                 steps,
                 "final (t, reward, terminated, truncated, agent_pos, agent_dir)",
-                (f.t, f.reward, f.terminated, f.truncated, f.agent_pos, f.agent_dir),
+                (
+                    f.t,
+                    f.reward,
+                    f.terminated,
+                    f.truncated,
+                    f.agent_pos,
+                    f.agent_dir,
+                ),
                 (got.0, reward, got.2, got.3, got.4, got.5),
             ));
         }
@@ -348,7 +355,11 @@ pub fn seq_status_json(env: &BabyAiEnv) -> serde_json::Value {
 /// Cells whose encoding changed between two `encode_grid` byte arrays, as `[x, y, t, c, s]`.
 pub fn grid_diff(before: &[u8], after: &[u8], height: i32) -> Vec<[i32; 5]> {
     let mut out = Vec::new();
-    for (k, (a, b)) in before.chunks_exact(3).zip(after.chunks_exact(3)).enumerate() {
+    for (k, (a, b)) in before
+        .chunks_exact(3)
+        .zip(after.chunks_exact(3))
+        .enumerate()
+    {
         if a != b {
             let (x, y) = (k as i32 / height, k as i32 % height);
             out.push([x, y, b[0] as i32, b[1] as i32, b[2] as i32]);
@@ -402,9 +413,7 @@ pub struct BotSource {
 
 impl ActionSource for BotSource {
     fn next_action(&mut self, env: &BabyAiEnv, last: Option<Action>) -> Result<Action, String> {
-        let bot = self
-            .bot
-            .get_or_insert_with(|| super::bot::Bot::new(env));
+        let bot = self.bot.get_or_insert_with(|| super::bot::Bot::new(env));
         bot.replan(env, last)
             .map_err(|e| format!("{}: {e}", python_exception(&e)))
     }

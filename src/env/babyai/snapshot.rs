@@ -369,7 +369,10 @@ pub fn descs_preorder(r: &InstrRec) -> Vec<&DescRec> {
 fn decode_cell(w: &mut MiniGrid, p: Pos, enc: Enc) -> Result<(), String> {
     let [t, c, s] = enc;
     let typ = ObjType::from_index(t).ok_or_else(|| {
-        format!("cell ({}, {}): unknown object index {t} in {enc:?}", p.x, p.y)
+        format!(
+            "cell ({}, {}): unknown object index {t} in {enc:?}",
+            p.x, p.y
+        )
     })?;
     let color = Color::from_index(c).ok_or_else(|| {
         format!(

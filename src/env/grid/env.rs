@@ -2,8 +2,8 @@
 //! carries, the 7 actions exactly as MiniGrid applies them, and the partial observation with
 //! MiniGrid's visibility propagation (`Grid.process_vis`).
 
-use super::constants::{Action, ObjType, DIR_TO_VEC, IMAGE_LEN, VIEW_SIZE};
 use super::cells::Grid;
+use super::constants::{Action, ObjType, DIR_TO_VEC, IMAGE_LEN, VIEW_SIZE};
 use super::object::{Cell, ObjId, Pos, WorldObj, EMPTY_ENC, WALL_ENC};
 
 /// An observation image: MiniGrid's `obs["image"]` as the 147 bytes of the uint8 `(7, 7, 3)` array in
@@ -311,7 +311,11 @@ mod tests {
         w.step_base(Action::Right);
         assert_eq!(w.agent_dir, 1);
         w.agent_dir = 0;
-        add(&mut w, WorldObj::new(ObjType::Ball, Color::Red), Pos::new(4, 3));
+        add(
+            &mut w,
+            WorldObj::new(ObjType::Ball, Color::Red),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Forward);
         assert_eq!(w.agent_pos, Pos::new(3, 3), "a ball blocks the way");
         assert_eq!(w.step_count, 4);
@@ -320,20 +324,32 @@ mod tests {
     #[test]
     fn pickup_drop_rules() {
         let mut w = room();
-        let ball = add(&mut w, WorldObj::new(ObjType::Ball, Color::Red), Pos::new(4, 3));
+        let ball = add(
+            &mut w,
+            WorldObj::new(ObjType::Ball, Color::Red),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Pickup);
         assert_eq!(w.carrying, Some(ball));
         assert_eq!(w.obj(ball).cur_pos, Pos::NOWHERE);
         assert_eq!(w.grid.get(Pos::new(4, 3)), Cell::Empty);
         // A second object cannot be picked up while carrying.
-        let key = add(&mut w, WorldObj::new(ObjType::Key, Color::Blue), Pos::new(4, 3));
+        let key = add(
+            &mut w,
+            WorldObj::new(ObjType::Key, Color::Blue),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Pickup);
         assert_eq!(w.carrying, Some(ball));
         // Cannot drop onto an occupied cell, nor onto an open door.
         w.step_base(Action::Drop);
         assert_eq!(w.carrying, Some(ball));
         w.grid.set(Pos::new(4, 3), Cell::Empty);
-        let door = add(&mut w, WorldObj::door(Color::Green, DoorState::Open), Pos::new(4, 3));
+        let door = add(
+            &mut w,
+            WorldObj::door(Color::Green, DoorState::Open),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Drop);
         assert_eq!(w.carrying, Some(ball));
         w.grid.set(Pos::new(4, 3), Cell::Empty);
@@ -346,7 +362,11 @@ mod tests {
     #[test]
     fn locked_door_needs_the_same_colour_key_and_opens_in_one_toggle() {
         let mut w = room();
-        let door = add(&mut w, WorldObj::door(Color::Red, DoorState::Locked), Pos::new(4, 3));
+        let door = add(
+            &mut w,
+            WorldObj::door(Color::Red, DoorState::Locked),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Toggle);
         assert!(w.obj(door).is_locked, "no key: nothing happens");
         let blue = w.new_obj(WorldObj::new(ObjType::Key, Color::Blue));
@@ -365,7 +385,11 @@ mod tests {
     #[test]
     fn toggling_a_box_removes_it() {
         let mut w = room();
-        add(&mut w, WorldObj::new(ObjType::Box, Color::Purple), Pos::new(4, 3));
+        add(
+            &mut w,
+            WorldObj::new(ObjType::Box, Color::Purple),
+            Pos::new(4, 3),
+        );
         w.step_base(Action::Toggle);
         assert_eq!(w.grid.get(Pos::new(4, 3)), Cell::Empty);
     }
@@ -382,7 +406,11 @@ mod tests {
     fn observation_layout_carried_object_and_walls() {
         let mut w = room();
         // Facing right from (3,3): view cell (3, 5) is the front cell (4, 3).
-        add(&mut w, WorldObj::new(ObjType::Ball, Color::Yellow), Pos::new(4, 3));
+        add(
+            &mut w,
+            WorldObj::new(ObjType::Ball, Color::Yellow),
+            Pos::new(4, 3),
+        );
         let img = w.gen_obs();
         let at = |vx: usize, vy: usize| &img[(vx * 7 + vy) * 3..(vx * 7 + vy) * 3 + 3];
         assert_eq!(at(3, 5), &[6, 4, 0]);
@@ -414,7 +442,10 @@ mod tests {
         opaque[3 * 7 + 4] = false;
         let mask = process_vis(&opaque);
         assert!(mask[3 * 7 + 3] && mask[2 * 7 + 3] && mask[4 * 7 + 3]);
-        assert!(mask[3], "rows spread sideways as far as transparent cells reach");
+        assert!(
+            mask[3],
+            "rows spread sideways as far as transparent cells reach"
+        );
     }
 
     proptest! {
