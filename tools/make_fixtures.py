@@ -39,6 +39,12 @@ parallel, each in the background with ``nohup ... > /tmp/fixtures_logs/NAME.log 
       $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind compact --seeds 0:1000 \
           --subset seeds-0-999 --out tests/fixtures/snapshots/$L.compact.jsonl.gz --progress 250
     done
+    # 1b. the same for the 6 levels added later (MiniGrid's bot fails on some Unlock / MiniBossLevel
+    #     seeds: outcomes bot_hang, truncated, bot_exception:AssertionError; see the README)
+    for L in GoToObj GoTo PickupLoc Open Unlock MiniBossLevel; do
+      $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind compact --seeds 0:1000 \
+          --subset seeds-0-999 --out tests/fixtures/snapshots/$L.compact.jsonl.gz --progress 250
+    done
     # 2. feature scans (not kept) used to choose the detailed seeds; BossLevel also 1000:5000
     $PY tools/make_fixtures.py snapshots --level BabyAI-$L-v0 --kind none --seeds 0:1000 \
         --features-out /tmp/fixtures_scan/$L.features.jsonl
@@ -58,6 +64,12 @@ parallel, each in the background with ``nohup ... > /tmp/fixtures_logs/NAME.log 
     $PY tools/make_fixtures.py report tests/fixtures/snapshots/*.jsonl.gz
 
 The exact command lines and the chosen seeds are also listed in ``tests/fixtures/README.md``.
+
+Bot failures: an exception from ``replan`` gives outcome ``bot_exception:<Type>`` (message ``str(e)``);
+a ``replan`` call that does not return within ``--replan-timeout`` seconds (default 5, SIGALRM via
+``setitimer``) gives outcome ``bot_hang``, an extension of the shared format.  In both cases the record
+holds the actions executed before the failing call, ``final`` after the last executed step (the start
+state with t=0 if none) and the image hash over the reset image and every executed step's image.
 
 Counting ``rejected_during_generation``: ``RoomGridLevel._gen_grid`` loops ``RoomGrid._gen_grid();
 gen_mission(); validate_instrs()`` until no ``RejectSampling``/``RecursionError``; every failed try
@@ -107,7 +119,8 @@ ACTION_NAMES = ["left", "right", "forward", "pickup", "drop", "toggle", "done"]
 TOGGLE, PICKUP, DROP, DONE = 5, 3, 4, 6
 
 # Per-replan wall-clock limit (seconds).  MiniGrid's bot can loop forever inside ``replan`` (BabyAI
-# Unlock when the only key of the locked door's colour lies inside the locked room); such episodes
+# Unlock when the locked door is the only door of its colour and no key of that colour is reachable
+# without crossing it: Explore -> GoNextTo(door) -> GoNextTo(key) -> Explore ...); such episodes
 # get outcome ``bot_hang`` (an extension of the shared format, see tests/fixtures/README.md).
 # Normal replans take milliseconds, so the limit never triggers on a terminating replan.
 DEFAULT_REPLAN_TIMEOUT = 5.0
