@@ -33,6 +33,20 @@ impl Loc {
     }
 }
 
+impl Loc {
+    /// Whether offset `v` (object minus agent position) lies in this half-plane for an agent
+    /// heading `d1`: left/right against the right vector `(-d1.y, d1.x)`, front/behind against `d1`.
+    pub fn contains(self, v: Pos, d1: Pos) -> bool {
+        let d2 = Pos::new(-d1.y, d1.x);
+        match self {
+            Loc::Left => v.dot(d2) < 0,
+            Loc::Right => v.dot(d2) > 0,
+            Loc::Front => v.dot(d1) > 0,
+            Loc::Behind => v.dot(d1) < 0,
+        }
+    }
+}
+
 impl FromStr for Loc {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -97,7 +111,6 @@ impl ObjDesc {
             let (x, y) = DIR_TO_VEC[(w.agent_dir & 3) as usize];
             Pos::new(x, y)
         };
-        let d2 = Pos::new(-d1.y, d1.x);
         for i in 0..w.grid.width {
             for j in 0..w.grid.height {
                 let p = Pos::new(i, j);
@@ -123,14 +136,7 @@ impl ObjDesc {
                     if !layout.pos_inside(agent_room, p) {
                         continue;
                     }
-                    let v = p - w.agent_pos;
-                    let ok = match loc {
-                        Loc::Left => v.dot(d2) < 0,
-                        Loc::Right => v.dot(d2) > 0,
-                        Loc::Front => v.dot(d1) > 0,
-                        Loc::Behind => v.dot(d1) < 0,
-                    };
-                    if !ok {
+                    if !loc.contains(p - w.agent_pos, d1) {
                         continue;
                     }
                 }

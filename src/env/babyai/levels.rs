@@ -1300,7 +1300,7 @@ impl LevelGenCtx<'_> {
             // cell gives the same answer.
             let w = &rg.world;
             let agent_room = rg.layout.room_from_pos(w.agent_pos);
-            let (d1, d2) = (w.dir_vec(), w.right_vec());
+            let d1 = w.dir_vec();
             let need_outside = !self.cfg.implicit_unlock && self.locked_room.is_some();
             let locked = self.locked_room.map(|r| &rg.rooms[r]);
             let (mut found, mut outside) = (false, false);
@@ -1316,14 +1316,7 @@ impl LevelGenCtx<'_> {
                     if !rg.layout.pos_inside(agent_room, p) {
                         continue;
                     }
-                    let v = p - w.agent_pos;
-                    let ok = match loc {
-                        Loc::Left => v.dot(d2) < 0,
-                        Loc::Right => v.dot(d2) > 0,
-                        Loc::Front => v.dot(d1) > 0,
-                        Loc::Behind => v.dot(d1) < 0,
-                    };
-                    if !ok {
+                    if !loc.contains(p - w.agent_pos, d1) {
                         continue;
                     }
                 }
