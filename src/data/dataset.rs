@@ -326,8 +326,8 @@ fn describe(e: SafeTensorError) -> String {
         SafeTensorError::InvalidHeaderLength => {
             "header length exceeds the file size (truncated file?)".into()
         }
-        SafeTensorError::InvalidHeader => "header is not valid UTF-8".into(),
-        SafeTensorError::InvalidHeaderDeserialization => {
+        SafeTensorError::InvalidHeader(_) => "header is not valid UTF-8".into(),
+        SafeTensorError::InvalidHeaderDeserialization(_) => {
             "header is not valid JSON tensor metadata".into()
         }
         SafeTensorError::MetadataIncompleteBuffer => {

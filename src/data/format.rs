@@ -418,7 +418,7 @@ struct OutTensor<'a> {
 impl<'a> OutTensor<'a> {
     fn new(name: &'static str, dtype: Dtype, shape: Vec<usize>, data: Cow<'a, [u8]>) -> Self {
         debug_assert_eq!(
-            shape.iter().product::<usize>() * dtype.size(),
+            shape.iter().product::<usize>() * dtype.bitsize() / 8,
             data.len(),
             "{name}"
         );

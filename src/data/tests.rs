@@ -143,7 +143,7 @@ fn rewrite_tensors(dir: &Path, f: impl FnOnce(&mut Vec<Tensor>)) {
         .iter()
         .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
         .collect();
-    let bytes = safetensors::serialize(views, &None).unwrap();
+    let bytes = safetensors::serialize(views, None).unwrap();
     replace_data(dir, &bytes);
 }
 
