@@ -75,9 +75,15 @@ pub fn gen(a: GenArgs) -> Result<ExitCode> {
     let pb = ProgressBar::new(a.episodes);
     pb.set_style(
         ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} demos  {per_sec}  elapsed {elapsed_precise}  ETA {eta_precise}",
+            "{bar:40} {pos}/{len} demos  {rate}  elapsed {elapsed_precise}  ETA {eta_precise}",
         )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .with_key(
+            "rate",
+            |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{:.0} demos/s", s.per_sec());
+            },
+        ),
     );
     let t0 = Instant::now();
     let out = generate_demos(&cfg, &|| pb.inc(1)).context("starting worker threads")?;
