@@ -6,3 +6,4 @@
 pub mod bench;
 pub mod data;
 pub mod env;
+pub mod train;
