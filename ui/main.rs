@@ -5,6 +5,7 @@
 mod cli_babyai;
 mod cli_bench;
 mod cli_data;
+mod cli_train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -36,6 +37,8 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cli_data::DataCmd,
     },
+    /// Train a method (lcsd, lang-diffusion, lisa, ...) on a dataset.
+    Train(cli_train::TrainArgs),
     /// Benchmarks, printed as JSON.
     Bench {
         #[command(subcommand)]
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Some(Cmd::Gen(a)) => cli_data::gen(a),
         Some(Cmd::Data { cmd }) => cli_data::run(cmd),
         Some(Cmd::Bench { cmd }) => cli_bench::run(cmd),
+        Some(Cmd::Train(a)) => cli_train::run(a),
         None => main_job(),
     };
     match res {

@@ -1,6 +1,13 @@
-//! Training: trajectory batching (`batch`); the training loop, configuration, metrics log and
-//! checkpoints are built on the model in `crate::model`.
+//! Training: trajectory batching (`batch`), the configuration (`config`) and the training loop
+//! with its metrics log and checkpoints (`trainer`).
 
 pub mod batch;
+pub mod config;
+pub mod trainer;
 
 pub use batch::{TrajBatch, TrajBatcher, TrajSlice};
+pub use config::TrainConfig;
+pub use trainer::{
+    resolve_ckpt_dir, train, CheckpointMeta, DataId, EncoderId, Progress, TrainError, TrainOptions,
+    TrainSummary,
+};

@@ -1,0 +1,485 @@
+//! The training loop: a dataset, a text encoder and a [`TrainConfig`] in; a run folder out with
+//! the resolved `config.toml`, a JSON Lines metrics log and checkpoints written atomically.
+//!
+//! Run folder layout:
+//! ```text
+//! RUN/config.toml       the configuration used (after command-line overrides)
+//! RUN/metrics.jsonl     one line per logged iteration: every loss term, codes used, perplexity,
+//!                       MI (bits), reinitialisation events, epoch, elapsed seconds
+//! RUN/ckpt/model.safetensors      weights + codebook state (config in the metadata)
+//! RUN/ckpt/optimizer.safetensors  AdamW moments (for --resume)
+//! RUN/ckpt/checkpoint.json        method, text encoder (name, dim, fingerprint), observation
+//!                                 spec, dataset hash, iteration, epoch, versions (written last)
+//! ```
+//! A checkpoint is written into `ckpt.new/` and swapped into place, so a crash never leaves a
+//! half-written `ckpt/`. Every step's randomness is a function of `(seed, iteration)`, so a
+//! resumed run continues exactly as an uninterrupted one would (batch order is a function of
+//! `(seed, epoch)`).
+
+use super::batch::TrajBatcher;
+use super::config::TrainConfig;
+use crate::data::{DataError, Dataset};
+use crate::model::{Batch, Model, ModelError, ModelRng, StepReport};
+use crate::text::{load_encoder, EmbeddingCache, TextError};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Format name of `checkpoint.json`.
+pub const RUN_FORMAT: &str = "lcsd-checkpoint";
+/// Its version.
+pub const RUN_VERSION: u32 = 1;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error("text encoder: {0}")]
+    Text(#[from] TextError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("{}: {msg}", path.display())]
+    Config { path: PathBuf, msg: String },
+    #[error("{}: {action}: {err}", path.display())]
+    Io {
+        path: PathBuf,
+        action: &'static str,
+        err: std::io::Error,
+    },
+    #[error("{0}")]
+    Mismatch(String),
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("iteration {iteration}: the {what} loss is not finite ({value}); training stopped, the last good checkpoint is {}", checkpoint.display())]
+    NonFinite {
+        iteration: u64,
+        what: &'static str,
+        value: f32,
+        checkpoint: PathBuf,
+    },
+}
+
+type Result<T> = std::result::Result<T, TrainError>;
+
+fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
+    move |err| TrainError::Io {
+        path: path.to_path_buf(),
+        action,
+        err,
+    }
+}
+
+/// Which text encoder made the embeddings a checkpoint was trained on.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EncoderId {
+    /// What `load_encoder` was given (`builtin`, `bert:PATH`, ...).
+    pub spec: String,
+    pub name: String,
+    pub dim: usize,
+    /// SHA-256 of the encoder's weights/vocabulary/parameters.
+    pub fingerprint: String,
+}
+
+/// The dataset a run was trained on.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DataId {
+    pub dir: String,
+    pub level: String,
+    pub sha256: String,
+    pub episodes: usize,
+    pub steps: usize,
+    /// The dataset's level seeds (evaluation must use others).
+    pub seeds: crate::data::SeedSet,
+}
+
+/// `checkpoint.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format: String,
+    pub version: u32,
+    pub method: String,
+    pub text_encoder: EncoderId,
+    pub data: DataId,
+    pub config: TrainConfig,
+    /// Optimizer steps done.
+    pub iteration: u64,
+    /// Epoch of the next step.
+    pub epoch: u64,
+    /// Index of the next batch within that epoch.
+    pub batch_in_epoch: usize,
+    pub lcsd_version: String,
+    /// The last step's figures (losses, codes used, perplexity, MI).
+    pub last: Option<serde_json::Value>,
+}
+
+impl CheckpointMeta {
+    /// Reads and checks `DIR/checkpoint.json` (DIR is a run's `ckpt/` folder, or the run folder).
+    pub fn load(dir: &Path) -> Result<(PathBuf, CheckpointMeta)> {
+        let dir = resolve_ckpt_dir(dir);
+        let path = dir.join("checkpoint.json");
+        let text = std::fs::read_to_string(&path).map_err(io(&path, "reading the checkpoint"))?;
+        let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|e| TrainError::Config {
+            path: path.clone(),
+            msg: format!("not a valid lcsd checkpoint description: {e}"),
+        })?;
+        if meta.format != RUN_FORMAT || meta.version != RUN_VERSION {
+            return Err(TrainError::Config {
+                path,
+                msg: format!(
+                    "format {:?} version {} (expected {RUN_FORMAT:?} version {RUN_VERSION})",
+                    meta.format, meta.version
+                ),
+            });
+        }
+        Ok((dir, meta))
+    }
+}
+
+/// A run folder or its `ckpt/` folder -> the checkpoint folder (falling back to the previous one
+/// if a crash happened while swapping).
+pub fn resolve_ckpt_dir(dir: &Path) -> PathBuf {
+    if dir.join("checkpoint.json").exists() {
+        return dir.to_path_buf();
+    }
+    for name in ["ckpt", "ckpt.old"] {
+        let d = dir.join(name);
+        if d.join("checkpoint.json").exists() {
+            return d;
+        }
+    }
+    dir.join("ckpt")
+}
+
+/// Loads the text encoder a checkpoint names and checks its fingerprint.
+pub fn load_checkpoint_encoder(meta: &CheckpointMeta) -> Result<EmbeddingCache> {
+    let enc = load_encoder(&meta.text_encoder.spec)?;
+    if enc.fingerprint() != meta.text_encoder.fingerprint {
+        return Err(TrainError::Mismatch(format!(
+            "the checkpoint was trained with text encoder {} (fingerprint {}), but {} loads {} (fingerprint {}); use the same encoder files",
+            meta.text_encoder.name,
+            short(&meta.text_encoder.fingerprint),
+            meta.text_encoder.spec,
+            enc.name(),
+            short(&enc.fingerprint())
+        )));
+    }
+    Ok(EmbeddingCache::from_boxed(enc))
+}
+
+fn short(h: &str) -> &str {
+    &h[..h.len().min(12)]
+}
+
+/// What to train.
+pub struct TrainOptions {
+    pub data: PathBuf,
+    pub out: PathBuf,
+    pub config: TrainConfig,
+    /// Continue from `out/ckpt`.
+    pub resume: bool,
+}
+
+/// Progress of a running training, for progress bars.
+#[derive(Clone, Debug)]
+pub struct Progress {
+    pub iteration: u64,
+    pub total_iterations: u64,
+    pub epoch: u64,
+    pub report: StepReport,
+    pub elapsed_s: f64,
+}
+
+/// The end of a training run.
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub iterations: u64,
+    pub epochs_done: u64,
+    pub elapsed_s: f64,
+    pub checkpoint: PathBuf,
+    pub last: Option<StepReport>,
+    pub stopped_by: &'static str,
+}
+
+fn step_seed(seed: u64, iteration: u64) -> u64 {
+    seed ^ iteration
+        .wrapping_add(1)
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp, "creating"))?;
+    f.write_all(bytes).map_err(io(&tmp, "writing"))?;
+    f.sync_all().map_err(io(&tmp, "syncing"))?;
+    std::fs::rename(&tmp, path).map_err(io(path, "renaming into place"))
+}
+
+fn save_checkpoint(
+    out: &Path,
+    model: &Model,
+    opt: &crate::model::FusedAdamW,
+    meta: &CheckpointMeta,
+) -> Result<PathBuf> {
+    let new = out.join("ckpt.new");
+    let cur = out.join("ckpt");
+    let old = out.join("ckpt.old");
+    if new.exists() {
+        std::fs::remove_dir_all(&new).map_err(io(&new, "removing a stale folder"))?;
+    }
+    std::fs::create_dir_all(&new).map_err(io(&new, "creating"))?;
+    model.save(new.join("model.safetensors"))?;
+    let st = opt.state_tensors()?;
+    let tensors: Vec<(String, candle_core::Tensor)> = st.into_iter().collect();
+    let data: Vec<(&str, &candle_core::Tensor)> =
+        tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+    let opt_path = new.join("optimizer.safetensors");
+    safetensors::tensor::serialize_to_file(data, None, &opt_path).map_err(|e| {
+        TrainError::Config {
+            path: opt_path.clone(),
+            msg: format!("writing: {e}"),
+        }
+    })?;
+    let json = serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
+    write_atomic(&new.join("checkpoint.json"), &json)?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old, "removing"))?;
+    }
+    if cur.exists() {
+        std::fs::rename(&cur, &old).map_err(io(&cur, "moving the previous checkpoint aside"))?;
+    }
+    std::fs::rename(&new, &cur).map_err(io(&cur, "moving the new checkpoint into place"))?;
+    if old.exists() {
+        let _ = std::fs::remove_dir_all(&old);
+    }
+    Ok(cur)
+}
+
+/// Trains; `on_progress` is called after every step.
+pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Result<TrainSummary> {
+    let mut cfg = opts.config.clone();
+    cfg.validate().map_err(|msg| TrainError::Config {
+        path: PathBuf::from("<config>"),
+        msg,
+    })?;
+    let ds = Dataset::open(&opts.data)?;
+    if ds.is_empty() {
+        return Err(TrainError::Mismatch(format!(
+            "{}: the dataset has no episodes",
+            opts.data.display()
+        )));
+    }
+    // Text embeddings of every distinct instruction, once.
+    let enc = load_encoder(&cfg.text_encoder)?;
+    let encoder_id = EncoderId {
+        spec: cfg.text_encoder.clone(),
+        name: enc.name().to_string(),
+        dim: enc.dim(),
+        fingerprint: enc.fingerprint(),
+    };
+    cfg.model.text_dim = enc.dim();
+    let cache = EmbeddingCache::from_boxed(enc);
+    let instrs: Vec<&str> = ds.iter().map(|e| e.instruction).collect();
+    let text_idx = cache.intern(&instrs)?;
+    let texts: Vec<std::sync::Arc<[f32]>> = text_idx
+        .iter()
+        .map(|&i| cache.embedding(i).expect("interned"))
+        .collect();
+    let features = cfg.model.obs.build();
+    let data_id = DataId {
+        dir: opts.data.display().to_string(),
+        level: ds.level().to_string(),
+        sha256: ds.data_sha256().to_string(),
+        episodes: ds.len_episodes(),
+        steps: ds.len_steps(),
+        seeds: ds.manifest().seeds.clone(),
+    };
+
+    std::fs::create_dir_all(&opts.out).map_err(io(&opts.out, "creating the run folder"))?;
+    let mut model;
+    let mut opt;
+    let (mut iteration, mut epoch, mut batch_in_epoch) = (0u64, 0u64, 0usize);
+    if opts.resume {
+        let (dir, meta) = CheckpointMeta::load(&opts.out)?;
+        if meta.data.sha256 != data_id.sha256 {
+            return Err(TrainError::Mismatch(format!(
+                "--resume: {} was trained on data {} (sha256 {}), not {} (sha256 {})",
+                dir.display(),
+                meta.data.dir,
+                short(&meta.data.sha256),
+                data_id.dir,
+                short(&data_id.sha256)
+            )));
+        }
+        if meta.text_encoder.fingerprint != encoder_id.fingerprint {
+            return Err(TrainError::Mismatch(format!(
+                "--resume: {} was trained with text encoder {}, not {}",
+                dir.display(),
+                meta.text_encoder.name,
+                encoder_id.name
+            )));
+        }
+        // The run's own configuration wins, apart from the stopping criteria given now.
+        let stop = (cfg.epochs, cfg.max_iterations, cfg.max_minutes);
+        cfg = meta.config.clone();
+        (cfg.epochs, cfg.max_iterations, cfg.max_minutes) = stop;
+        model = Model::load(dir.join("model.safetensors"))?;
+        opt = model.optimizer()?;
+        let st = candle_core::safetensors::load(
+            dir.join("optimizer.safetensors"),
+            &candle_core::Device::Cpu,
+        )
+        .map_err(|e| TrainError::Config {
+            path: dir.join("optimizer.safetensors"),
+            msg: format!("cannot read the optimizer state: {e}"),
+        })?;
+        opt.load_state_tensors(&st)?;
+        iteration = meta.iteration;
+        epoch = meta.epoch;
+        batch_in_epoch = meta.batch_in_epoch;
+    } else {
+        if opts.out.join("ckpt").exists() {
+            return Err(TrainError::Mismatch(format!(
+                "{} already holds a training run; pass --resume to continue it or choose another --out",
+                opts.out.display()
+            )));
+        }
+        model = Model::init(&cfg.model, cfg.seed)?;
+        opt = model.optimizer()?;
+    }
+    write_atomic(&opts.out.join("config.toml"), cfg.to_toml().as_bytes())?;
+    let metrics_path = opts.out.join("metrics.jsonl");
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(io(&metrics_path, "opening the metrics log"))?;
+
+    let lengths: Vec<usize> = ds.iter().map(|e| e.len()).collect();
+    let batcher = TrajBatcher::new(lengths, cfg.batch_transitions, cfg.seed);
+    let per_epoch = batcher.epoch(0).len() as u64;
+    let total = cfg
+        .max_iterations
+        .unwrap_or(u64::MAX)
+        .min(per_epoch.saturating_mul(cfg.epochs));
+    let t0 = Instant::now();
+    let mut last: Option<StepReport> = None;
+    let mut ckpt = resolve_ckpt_dir(&opts.out);
+    let meta_for =
+        |iteration, epoch, batch_in_epoch, last: &Option<StepReport>, cfg: &TrainConfig| {
+            CheckpointMeta {
+                format: RUN_FORMAT.to_string(),
+                version: RUN_VERSION,
+                method: cfg.model.method.name().to_string(),
+                text_encoder: encoder_id.clone(),
+                data: data_id.clone(),
+                config: cfg.clone(),
+                iteration,
+                epoch,
+                batch_in_epoch,
+                lcsd_version: env!("CARGO_PKG_VERSION").to_string(),
+                last: last.as_ref().and_then(|r| serde_json::to_value(r).ok()),
+            }
+        };
+    let mut stopped_by = "epochs";
+    'outer: while epoch < cfg.epochs {
+        let batches = batcher.epoch(epoch);
+        while batch_in_epoch < batches.len() {
+            if iteration >= total {
+                stopped_by = "max_iterations";
+                break 'outer;
+            }
+            if cfg
+                .max_minutes
+                .is_some_and(|m| t0.elapsed().as_secs_f64() >= m * 60.0)
+            {
+                stopped_by = "max_minutes";
+                break 'outer;
+            }
+            let b = &batches[batch_in_epoch];
+            let parts: Vec<_> = b
+                .trajs
+                .iter()
+                .map(|t| (ds.episode(t.episode), 0..t.steps, &texts[t.episode][..]))
+                .collect();
+            let batch = Batch::from_episode_ranges(&parts, features.as_ref(), &cfg.model.action)?;
+            let mut rng = ModelRng::new(step_seed(cfg.seed, iteration));
+            let report = model.train_step(&batch, &mut opt, &mut rng, iteration, epoch)?;
+            for (what, v) in [
+                ("total", report.total),
+                ("diffusion", report.ddpm),
+                ("reconstruction", report.recon),
+                ("commitment", report.commit),
+                ("codebook", report.codebook),
+            ] {
+                if !v.is_finite() {
+                    return Err(TrainError::NonFinite {
+                        iteration,
+                        what,
+                        value: v,
+                        checkpoint: ckpt,
+                    });
+                }
+            }
+            iteration += 1;
+            batch_in_epoch += 1;
+            if iteration % cfg.log_every == 0 || iteration == 1 || !report.reinit.is_empty() {
+                let line = serde_json::json!({
+                    "iteration": iteration,
+                    "epoch": epoch,
+                    "transitions": batch.len(),
+                    "elapsed_s": t0.elapsed().as_secs_f64(),
+                    "loss": report.total,
+                    "ddpm": report.ddpm,
+                    "recon": report.recon,
+                    "commit": report.commit,
+                    "codebook": report.codebook,
+                    "codes_used": report.codes_used,
+                    "perplexity": report.perplexity,
+                    "mi_bits": report.mi_bits,
+                    "reinit": report.reinit,
+                });
+                writeln!(metrics, "{line}").map_err(io(&metrics_path, "writing"))?;
+            }
+            let p = Progress {
+                iteration,
+                total_iterations: total,
+                epoch,
+                report: report.clone(),
+                elapsed_s: t0.elapsed().as_secs_f64(),
+            };
+            last = Some(report);
+            on_progress(&p);
+            if iteration % cfg.checkpoint_every == 0 {
+                let (e, bi) = if batch_in_epoch >= batches.len() {
+                    (epoch + 1, 0)
+                } else {
+                    (epoch, batch_in_epoch)
+                };
+                ckpt = save_checkpoint(
+                    &opts.out,
+                    &model,
+                    &opt,
+                    &meta_for(iteration, e, bi, &last, &cfg),
+                )?;
+            }
+        }
+        epoch += 1;
+        batch_in_epoch = 0;
+    }
+    metrics.flush().map_err(io(&metrics_path, "writing"))?;
+    ckpt = save_checkpoint(
+        &opts.out,
+        &model,
+        &opt,
+        &meta_for(iteration, epoch, batch_in_epoch, &last, &cfg),
+    )?;
+    Ok(TrainSummary {
+        iterations: iteration,
+        epochs_done: epoch,
+        elapsed_s: t0.elapsed().as_secs_f64(),
+        checkpoint: ckpt,
+        last,
+        stopped_by,
+    })
+}
