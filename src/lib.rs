@@ -6,4 +6,6 @@
 pub mod bench;
 pub mod data;
 pub mod env;
+pub mod model;
+pub mod text;
 pub mod train;
