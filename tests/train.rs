@@ -43,7 +43,12 @@ fn losses(run: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
-fn run(data: &Path, out: &Path, c: TrainConfig, resume: bool) -> Result<lcsd::train::TrainSummary, TrainError> {
+fn run(
+    data: &Path,
+    out: &Path,
+    c: TrainConfig,
+    resume: bool,
+) -> Result<lcsd::train::TrainSummary, TrainError> {
     train(
         &TrainOptions {
             data: data.to_path_buf(),
@@ -96,8 +101,13 @@ fn strip_time(v: &serde_json::Value) -> serde_json::Value {
 fn bad_input_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     // Not a dataset.
-    let e = run(&dir.path().join("nothing"), &dir.path().join("r0"), cfg(Method::Lcsd, 1), false)
-        .unwrap_err();
+    let e = run(
+        &dir.path().join("nothing"),
+        &dir.path().join("r0"),
+        cfg(Method::Lcsd, 1),
+        false,
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("manifest.json"), "{e}");
     // Empty dataset.
     let empty = dir.path().join("empty");

@@ -34,11 +34,11 @@ pub const RUN_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     #[error(transparent)]
-    Data(#[from] DataError),
+    Data(Box<DataError>),
     #[error("text encoder: {0}")]
-    Text(#[from] TextError),
+    Text(Box<TextError>),
     #[error(transparent)]
-    Model(#[from] ModelError),
+    Model(Box<ModelError>),
     #[error("{}: {msg}", path.display())]
     Config { path: PathBuf, msg: String },
     #[error("{}: {action}: {err}", path.display())]
@@ -61,6 +61,24 @@ pub enum TrainError {
 }
 
 type Result<T> = std::result::Result<T, TrainError>;
+
+impl From<DataError> for TrainError {
+    fn from(e: DataError) -> Self {
+        TrainError::Data(Box::new(e))
+    }
+}
+
+impl From<TextError> for TrainError {
+    fn from(e: TextError) -> Self {
+        TrainError::Text(Box::new(e))
+    }
+}
+
+impl From<ModelError> for TrainError {
+    fn from(e: ModelError) -> Self {
+        TrainError::Model(Box::new(e))
+    }
+}
 
 fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
     move |err| TrainError::Io {

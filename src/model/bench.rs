@@ -1,0 +1,383 @@
+//! Timing harness for the model: ms per training step and per action, medians of repeated runs.
+//!
+//! [`run`] gives the figures `lcsd bench train --json` reports; the ignored tests below print
+//! them (`cargo test --release --lib model::bench -- --ignored --nocapture`). Thread counts:
+//! candle's matmuls (the `*_candle_*` timings) read `RAYON_NUM_THREADS` on every call, so set it
+//! before running; the fused path takes its thread count as an argument.
+//!
+//! Measured on the 2-core development machine (Xeon, AVX-512), reference workload, batch 256,
+//! medians of 3 alternating rounds against PyTorch 2.15 CPU running the same model (fused AdamW):
+//! training step 15.9 ms at 2 threads with the default `gemm` build (PyTorch 16.8 ms), 11.2 ms
+//! with `gemm`'s `x86-v4` feature (1.5x); DDIM-10 action at batch 1: 0.8 ms (PyTorch 2.8 ms).
+
+use super::diffusion::SamplerSpec;
+use super::fused::FusedTrainer;
+use super::policy::{Batch, Model, ModelConfig, SkillTracker};
+use super::rng::ModelRng;
+use super::Result;
+use candle_core::{Device, Tensor};
+use serde::Serialize;
+use std::time::Instant;
+
+/// A synthetic batch for `cfg`: `steps` steps in trajectories of `traj_len` (discrete actions).
+pub fn synthetic_batch(
+    cfg: &ModelConfig,
+    steps: usize,
+    traj_len: usize,
+    seed: u64,
+) -> Result<Batch> {
+    let mut rng = ModelRng::new(seed);
+    let (s, l, a) = (cfg.state_dim, cfg.text_dim, cfg.action.dim());
+    let obs: Vec<f32> = (0..steps * s).map(|_| rng.below(11) as f32).collect();
+    let mut offsets = vec![0];
+    while *offsets.last().unwrap() < steps {
+        let next = (offsets.last().unwrap() + traj_len.max(1)).min(steps);
+        offsets.push(next);
+    }
+    let n = offsets.len() - 1;
+    let text: Vec<f32> = (0..n * l).map(|_| rng.normal() as f32 * 0.05).collect();
+    let mut actions = vec![-1f32; steps * a];
+    for i in 0..steps {
+        actions[i * a + rng.below(a)] = 1.0;
+    }
+    Batch::new(s, obs, l, text, a, actions, offsets)
+}
+
+/// Median and all runs, in milliseconds.
+#[derive(Clone, Debug, Serialize)]
+pub struct Timing {
+    pub median_ms: f64,
+    pub runs_ms: Vec<f64>,
+}
+
+impl Timing {
+    fn from_runs(mut runs: Vec<f64>) -> Self {
+        let mut s = runs.clone();
+        s.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let median = if s.is_empty() { 0.0 } else { s[s.len() / 2] };
+        runs.shrink_to_fit();
+        Timing {
+            median_ms: median,
+            runs_ms: runs,
+        }
+    }
+}
+
+/// Times `f` `repeats` times after `warmup` calls; each run is `inner` calls (ms per call).
+pub fn time<F: FnMut() -> Result<()>>(
+    warmup: usize,
+    repeats: usize,
+    inner: usize,
+    mut f: F,
+) -> Result<Timing> {
+    for _ in 0..warmup {
+        f()?;
+    }
+    let mut runs = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        for _ in 0..inner {
+            f()?;
+        }
+        runs.push(t0.elapsed().as_secs_f64() * 1e3 / inner as f64);
+    }
+    Ok(Timing::from_runs(runs))
+}
+
+/// ms per training step on the candle autograd path (loss, backward, fused AdamW, codebook).
+pub fn time_candle_train_step(
+    cfg: &ModelConfig,
+    batch: &Batch,
+    repeats: usize,
+    inner: usize,
+) -> Result<Timing> {
+    let mut model = Model::init(cfg, 0)?;
+    let mut opt = model.optimizer()?;
+    let mut rng = ModelRng::new(1);
+    let mut it = 0u64;
+    time(2, repeats, inner, || {
+        it += 1;
+        model.train_step_candle(batch, &mut opt, &mut rng, it, 0)?;
+        Ok(())
+    })
+}
+
+/// ms per training step on the fused path with `threads` threads.
+pub fn time_fused_train_step(
+    cfg: &ModelConfig,
+    batch: &Batch,
+    threads: usize,
+    repeats: usize,
+    inner: usize,
+) -> Result<Timing> {
+    let mut model = Model::init(cfg, 0)?;
+    let mut opt = model.optimizer()?;
+    let mut rng = ModelRng::new(1);
+    let trainer = FusedTrainer::new(threads);
+    let mut it = 0u64;
+    time(2, repeats, inner, || {
+        it += 1;
+        trainer.step(&mut model, &mut opt, batch, &mut rng, it, 0)?;
+        Ok(())
+    })
+}
+
+/// ms per action on the fused inference path at batch `b` with `threads` threads.
+pub fn time_fused_act(
+    cfg: &ModelConfig,
+    b: usize,
+    sampler: SamplerSpec,
+    threads: usize,
+    repeats: usize,
+    inner: usize,
+) -> Result<Timing> {
+    let model = Model::init(cfg, 0)?;
+    let policy = model.policy()?.with_fused_threads(threads);
+    let mut rng = ModelRng::new(2);
+    let obs: Vec<f32> = (0..b * cfg.state_dim)
+        .map(|_| rng.below(11) as f32)
+        .collect();
+    let text: Vec<f32> = (0..b * cfg.text_dim)
+        .map(|_| rng.normal() as f32 * 0.05)
+        .collect();
+    time(2, repeats, inner, || {
+        let mut tr = vec![SkillTracker::new(); b];
+        policy.act_slices(&obs, &text, &mut tr, &sampler, &mut rng)?;
+        Ok(())
+    })
+}
+
+/// ms per action (one sampler run) on the candle inference path at batch `b`.
+pub fn time_candle_act(
+    cfg: &ModelConfig,
+    b: usize,
+    sampler: SamplerSpec,
+    repeats: usize,
+    inner: usize,
+) -> Result<Timing> {
+    let model = Model::init(cfg, 0)?;
+    let policy = model.policy()?;
+    let mut rng = ModelRng::new(2);
+    let obs: Vec<f32> = (0..b * cfg.state_dim)
+        .map(|_| rng.below(11) as f32)
+        .collect();
+    let text: Vec<f32> = (0..b * cfg.text_dim)
+        .map(|_| rng.normal() as f32 * 0.05)
+        .collect();
+    let obs = Tensor::from_vec(obs, (b, cfg.state_dim), &Device::Cpu)?;
+    let text = Tensor::from_vec(text, (b, cfg.text_dim), &Device::Cpu)?;
+    time(2, repeats, inner, || {
+        let mut tr = vec![SkillTracker::new(); b];
+        policy.act_candle(&obs, &text, &mut tr, &sampler, &mut rng)?;
+        Ok(())
+    })
+}
+
+/// What [`run`] measures.
+#[derive(Clone, Debug)]
+pub struct ModelBenchConfig {
+    /// Steps per training batch (the issue: 256).
+    pub batch: usize,
+    /// Steps per trajectory in the synthetic batch.
+    pub traj_len: usize,
+    /// Thread counts for the training step and inference.
+    pub threads: Vec<usize>,
+    /// Inference batch sizes (the issue: 1 and 64).
+    pub act_batches: Vec<usize>,
+    /// Samplers to time (the issue: DDIM-10 and DDPM with all T steps).
+    pub samplers: Vec<SamplerSpec>,
+    /// Timed runs per figure (the median is reported).
+    pub repeats: usize,
+}
+
+impl Default for ModelBenchConfig {
+    fn default() -> Self {
+        ModelBenchConfig {
+            batch: 256,
+            traj_len: 16,
+            threads: vec![1, 2],
+            act_batches: vec![1, 64],
+            samplers: vec![
+                SamplerSpec::Ddim {
+                    steps: 10,
+                    eta: 0.0,
+                },
+                SamplerSpec::Ddpm,
+            ],
+            repeats: 7,
+        }
+    }
+}
+
+/// A training-step figure.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainFigure {
+    pub threads: usize,
+    pub batch: usize,
+    pub ms_per_step: Timing,
+    /// Transitions per second at the median.
+    pub transitions_per_s: f64,
+}
+
+/// An inference figure: one action (a full sampler run) for a batch of observations.
+#[derive(Clone, Debug, Serialize)]
+pub struct ActFigure {
+    pub threads: usize,
+    pub batch: usize,
+    /// `"DDIM-10"`, `"DDPM-50"`, ...
+    pub sampler: String,
+    pub ms_per_action: Timing,
+}
+
+/// Everything [`run`] measured, ready for `--json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelBenchReport {
+    pub workload: String,
+    pub method: String,
+    pub params: usize,
+    pub train: Vec<TrainFigure>,
+    pub act: Vec<ActFigure>,
+}
+
+/// The sampler's name in reports.
+pub fn sampler_name(s: &SamplerSpec, diffusion_steps: usize) -> String {
+    match s {
+        SamplerSpec::Ddpm => format!("DDPM-{diffusion_steps}"),
+        SamplerSpec::Ddim { steps, .. } => format!("DDIM-{steps}"),
+    }
+}
+
+/// Times the fused training step (forward, backward, AdamW, codebook bookkeeping) and fused
+/// inference of `cfg` on synthetic data.
+pub fn run(workload: &str, cfg: &ModelConfig, opts: &ModelBenchConfig) -> Result<ModelBenchReport> {
+    let batch = synthetic_batch(cfg, opts.batch, opts.traj_len, 0)?;
+    let params = Model::init(cfg, 0)?.num_params();
+    let mut train = Vec::new();
+    for &threads in &opts.threads {
+        let t = time_fused_train_step(cfg, &batch, threads, opts.repeats, 5)?;
+        let tps = opts.batch as f64 / (t.median_ms / 1e3);
+        train.push(TrainFigure {
+            threads,
+            batch: opts.batch,
+            ms_per_step: t,
+            transitions_per_s: tps,
+        });
+    }
+    let mut act = Vec::new();
+    for &threads in &opts.threads {
+        for &b in &opts.act_batches {
+            for s in &opts.samplers {
+                let inner = if b <= 4 { 20 } else { 2 };
+                let t = time_fused_act(cfg, b, *s, threads, opts.repeats, inner)?;
+                act.push(ActFigure {
+                    threads,
+                    batch: b,
+                    sampler: sampler_name(s, cfg.diffusion_steps),
+                    ms_per_action: t,
+                });
+            }
+        }
+    }
+    Ok(ModelBenchReport {
+        workload: workload.to_string(),
+        method: cfg.method.to_string(),
+        params,
+        train,
+        act,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[ignore = "timing; run in release with --ignored --nocapture"]
+    fn bench_reference_workload_candle() -> Result<()> {
+        let cfg = ModelConfig::reference_workload();
+        let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+        let t = time_candle_train_step(&cfg, &batch, 7, 3)?;
+        println!(
+            "candle train step, batch 256, RAYON_NUM_THREADS={:?}: {:.1} ms (runs {:?})",
+            std::env::var("RAYON_NUM_THREADS").ok(),
+            t.median_ms,
+            t.runs_ms
+        );
+        for b in [1, 64] {
+            for (name, s) in [
+                (
+                    "DDIM-10",
+                    SamplerSpec::Ddim {
+                        steps: 10,
+                        eta: 0.0,
+                    },
+                ),
+                ("DDPM-50", SamplerSpec::Ddpm),
+            ] {
+                let t = time_candle_act(&cfg, b, s, 7, if b == 1 { 20 } else { 3 })?;
+                println!("candle {name} action, batch {b}: {:.2} ms", t.median_ms);
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    #[ignore = "timing; run in release with --ignored --nocapture"]
+    fn bench_reference_workload_fused() -> Result<()> {
+        for (label, cfg) in [
+            ("reference", ModelConfig::reference_workload()),
+            ("babyai-lcsd", ModelConfig::default()),
+        ] {
+            let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+            for threads in [1, 2] {
+                let t = time_fused_train_step(&cfg, &batch, threads, 9, 5)?;
+                println!("{label}: fused train step, batch 256, {threads} thread(s): {:.2} ms (runs {:?})", t.median_ms, t.runs_ms.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>());
+            }
+            for threads in [1, 2] {
+                for b in [1, 64] {
+                    for (name, s) in [
+                        (
+                            "DDIM-10",
+                            SamplerSpec::Ddim {
+                                steps: 10,
+                                eta: 0.0,
+                            },
+                        ),
+                        ("DDPM-50", SamplerSpec::Ddpm),
+                    ] {
+                        let t =
+                            time_fused_act(&cfg, b, s, threads, 9, if b == 1 { 50 } else { 3 })?;
+                        println!("{label}: fused {name} action, batch {b}, {threads} thread(s): {:.3} ms", t.median_ms);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// For profiling: `LCSD_BENCH_THREADS` threads, `LCSD_BENCH_STEPS` fused steps.
+    #[test]
+    #[ignore = "timing; run in release with --ignored --nocapture"]
+    fn profile_fused_train_step() -> Result<()> {
+        let env = |k: &str, d: usize| {
+            std::env::var(k)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(d)
+        };
+        let cfg = ModelConfig::reference_workload();
+        let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+        let t = time_fused_train_step(
+            &cfg,
+            &batch,
+            env("LCSD_BENCH_THREADS", 2),
+            env("LCSD_BENCH_STEPS", 20),
+            5,
+        )?;
+        println!(
+            "fused train step: {:.2} ms (runs {:?})",
+            t.median_ms, t.runs_ms
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,204 @@
+//! Checkpoints of a [`Model`]: its weights and codebook state in one safetensors file, tensors
+//! named by module path (`skill.encoder.0.weight`), the configuration as JSON in the file's
+//! metadata. Values are stored as they are in memory, so a save/load round trip is bit for bit.
+//!
+//! Loading checks everything a foreign or damaged file could get wrong (not safetensors,
+//! truncated, another format, another configuration, a missing or extra tensor, a wrong shape or
+//! dtype) and names the file and the tensor in the error.
+
+use super::policy::{Model, ModelConfig};
+use super::{ModelError, Result};
+use candle_core::{DType, Device, Tensor};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// The `format` metadata value of our checkpoints.
+pub const CHECKPOINT_FORMAT: &str = "lcsd-model";
+/// The checkpoint format version.
+pub const CHECKPOINT_VERSION: &str = "1";
+/// Prefix of the codebook's non-trainable state.
+const BUFFER_PREFIX: &str = "skill.codebook.state.";
+
+fn ck(path: &Path, message: impl Into<String>) -> ModelError {
+    ModelError::Checkpoint {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+impl Model {
+    /// Every tensor a checkpoint holds: weights, then the codebook's state.
+    pub fn checkpoint_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out = self.named_tensors();
+        if let Some(cb) = &self.codebook {
+            for (name, t) in cb.buffers()? {
+                out.push((format!("{BUFFER_PREFIX}{name}"), t));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Writes the checkpoint atomically (a temporary file beside `path`, then a rename).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let tensors = self.checkpoint_tensors()?;
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), CHECKPOINT_FORMAT.to_string());
+        meta.insert("version".to_string(), CHECKPOINT_VERSION.to_string());
+        meta.insert(
+            "config".to_string(),
+            serde_json::to_string(&self.cfg).map_err(|e| ck(path, e.to_string()))?,
+        );
+        let tmp = tmp_path(path);
+        let data: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        safetensors::tensor::serialize_to_file(data, Some(meta), &tmp)
+            .map_err(|e| ck(&tmp, format!("writing: {e}")))?;
+        std::fs::rename(&tmp, path).map_err(|source| ModelError::Io {
+            path: path.to_path_buf(),
+            action: "renaming the temporary checkpoint into place",
+            source,
+        })?;
+        Ok(())
+    }
+
+    /// Reads a checkpoint's configuration and builds a trainable model holding its weights.
+    pub fn load(path: impl AsRef<Path>) -> Result<Model> {
+        let path = path.as_ref();
+        let (cfg, tensors) = read_checkpoint(path)?;
+        let mut model = Model::init(&cfg, 0)?;
+        model.load_tensors(path, &tensors)?;
+        Ok(model)
+    }
+
+    /// Loads a checkpoint's weights into this model's variables; the checkpoint's model must have
+    /// the same architecture (training-only settings such as learning rates may differ).
+    pub fn load_weights(&mut self, path: impl AsRef<Path>) -> Result<()> {
+        let path = path.as_ref();
+        let (cfg, tensors) = read_checkpoint(path)?;
+        if let Some(field) = self.cfg.architecture_difference(&cfg) {
+            return Err(ck(
+                path,
+                format!(
+                    "made by a model with another `{field}` than this one's: not loadable into it"
+                ),
+            ));
+        }
+        self.load_tensors(path, &tensors)
+    }
+
+    fn load_tensors(&mut self, path: &Path, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        let mut expected = 0;
+        for (name, t) in self.named_tensors() {
+            expected += 1;
+            let src = tensors
+                .get(&name)
+                .ok_or_else(|| ck(path, format!("tensor `{name}` is missing")))?;
+            if src.dims() != t.dims() || src.dtype() != DType::F32 {
+                return Err(ck(
+                    path,
+                    format!(
+                        "tensor `{name}` has shape {:?} ({:?}), the model needs {:?} (F32)",
+                        src.dims(),
+                        src.dtype(),
+                        t.dims()
+                    ),
+                ));
+            }
+            if !t.is_variable() {
+                return Err(ck(
+                    path,
+                    format!("tensor `{name}`: the model's weight is not a variable"),
+                ));
+            }
+            candle_core::Var::from_tensor(&t)?.set(src)?;
+        }
+        if let Some(cb) = &mut self.codebook {
+            for (name, _) in cb.buffers()? {
+                expected += 1;
+                let full = format!("{BUFFER_PREFIX}{name}");
+                let src = tensors
+                    .get(&full)
+                    .ok_or_else(|| ck(path, format!("tensor `{full}` is missing")))?;
+                cb.load_buffer(name, src)
+                    .map_err(|e| ck(path, e.to_string()))?;
+            }
+        }
+        if tensors.len() != expected {
+            let known: std::collections::HashSet<String> = self
+                .checkpoint_tensors()?
+                .into_iter()
+                .map(|(n, _)| n)
+                .collect();
+            let mut extra: Vec<&String> = tensors.keys().filter(|k| !known.contains(*k)).collect();
+            extra.sort();
+            return Err(ck(
+                path,
+                format!("unexpected tensors {extra:?}: not a checkpoint of this model"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// The configuration and tensors of a checkpoint file.
+pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tensor>)> {
+    let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+        path: path.to_path_buf(),
+        action: "reading the checkpoint",
+        source,
+    })?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| {
+        ck(
+            path,
+            format!("not a readable safetensors file ({e}); truncated or not a checkpoint"),
+        )
+    })?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| ck(path, format!("unreadable header: {e}")))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    match meta.get("format").map(String::as_str) {
+        Some(CHECKPOINT_FORMAT) => {}
+        other => {
+            return Err(ck(path, format!(
+                "metadata `format` is {other:?}, expected \"{CHECKPOINT_FORMAT}\": not an lcsd model checkpoint"
+            )))
+        }
+    }
+    if meta.get("version").map(String::as_str) != Some(CHECKPOINT_VERSION) {
+        return Err(ck(
+            path,
+            format!(
+                "checkpoint version {:?}, this build reads version {CHECKPOINT_VERSION}",
+                meta.get("version")
+            ),
+        ));
+    }
+    let cfg: ModelConfig = serde_json::from_str(
+        meta.get("config").map(String::as_str).unwrap_or(""),
+    )
+    .map_err(|e| {
+        ck(
+            path,
+            format!("metadata `config` is not a valid model configuration: {e}"),
+        )
+    })?;
+    cfg.validate().map_err(|e| ck(path, e.to_string()))?;
+    let mut tensors = HashMap::new();
+    for (name, view) in st.tensors() {
+        use candle_core::safetensors::Load;
+        let t = view
+            .load(&Device::Cpu)
+            .map_err(|e| ck(path, format!("tensor `{name}`: {e}")))?;
+        tensors.insert(name, t);
+    }
+    Ok((cfg, tensors))
+}
