@@ -8,6 +8,16 @@ use std::process::ExitCode;
 
 #[derive(Subcommand)]
 pub enum BenchCmd {
+    /// Training-step and inference timings of the model: ms per full LCSD step at batch 256
+    /// (1 and all threads) and ms per action for DDIM-10 and DDPM at batch 1 and 64, as JSON.
+    Train {
+        /// `default` (our BabyAI model) or `ref` (the fixed reference workload).
+        #[arg(long, default_value = "default")]
+        workload: String,
+        /// Timed runs per figure (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+    },
     /// Environment throughput per level: resets/s, random steps/s, bot demos/s and bot env-steps/s,
     /// single-threaded and on all cores, with the ratio to MiniGrid 3.2.0's figures.
     Env {
@@ -35,6 +45,21 @@ pub enum BenchCmd {
 
 pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
     match cmd {
+        BenchCmd::Train { workload, repeats } => {
+            use lcsd::model::{bench, Method, ModelConfig};
+            let (label, cfg) = match workload.as_str() {
+                "default" => ("babyai-default", ModelConfig::babyai(Method::Lcsd)),
+                "ref" => ("reference", ModelConfig::reference_workload()),
+                other => anyhow::bail!("--workload {other}: expected default or ref"),
+            };
+            let opts = bench::ModelBenchConfig {
+                repeats: repeats.max(1),
+                ..Default::default()
+            };
+            let report = bench::run(label, &cfg, &opts)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(ExitCode::SUCCESS)
+        }
         BenchCmd::Env {
             levels,
             seconds,
