@@ -9,7 +9,7 @@ This script produced the reference data its tests compare against, from the real
 documentation of how the fixtures were made: the Rust project never runs Python, and the fixtures are
 checked in.
 
-Record formats: ``/work/shared/babyai-snapshot.md`` (snapshot records, detailed and compact; the
+Record formats: ``../shared/babyai-snapshot.md`` (snapshot records, detailed and compact; the
 choices it leaves open are listed in ``tests/fixtures/README.md``).  Protocol for every snapshot record::
 
     env = gymnasium.make(LEVEL)
@@ -31,7 +31,7 @@ Sub-commands
 ``report``     per-file summary; for detailed files the features of every record, computed from the
                record alone (bot_stack, grid_diff).
 
-Exact commands used (run from the repository root, ``PY=/work/venv/bin/python``, at most two in
+Exact commands used (run from the repository root, ``PY=VENV/bin/python`` (a venv outside the repository), at most two in
 parallel, each in the background with ``nohup ... > /tmp/fixtures_logs/NAME.log 2>&1 &``)::
 
     # 1. compact records, seeds 0..999

@@ -15,7 +15,7 @@
 //! - `uniform` as `lo + (hi - lo) * next_double`, with `next_double` taking the top 53 bits of a
 //!   raw 64-bit output.
 //!
-//! See `/work/shared/PORTING_NOTES.md` §10. The unit tests compare against values produced by
+//! See `../shared/PORTING_NOTES.md` §10. The unit tests compare against values produced by
 //! numpy 2.4.6 and minigrid themselves.
 
 /// PCG64's 128-bit LCG multiplier (`PCG_DEFAULT_MULTIPLIER_128`).
@@ -287,7 +287,7 @@ impl NpRng {
 mod tests {
     use super::*;
 
-    // Reference vectors from numpy 2.4.6 and minigrid (/work/venv), with
+    // Reference vectors from numpy 2.4.6 and minigrid (a venv outside the repository), with
     // `g = lambda s: np.random.Generator(np.random.PCG64(np.random.SeedSequence(s)))`:
     // - RAW: `g(s).bit_generator.random_raw(8)` for each seed.
     // - SEED_STATE: `np.random.SeedSequence(s).generate_state(4, np.uint64)` for

@@ -4,7 +4,7 @@
 //! `remove_wall`, `place_agent`, `connect_all`, `add_distractors`, `check_objs_reachable`).
 //!
 //! Every helper draws from the [`NpRng`] in exactly MiniGrid's order, so that the same seed gives
-//! the same level (see `/work/shared/PORTING_NOTES.md` §6, §10). Failures are typed like MiniGrid's
+//! the same level (see `../shared/PORTING_NOTES.md` §6, §10). Failures are typed like MiniGrid's
 //! exceptions ([`GenError::Recursion`] = `RecursionError`, [`GenError::Reject`] /
 //! [`GenError::Unreachable`] = `RejectSampling`); the level loop regenerates on either.
 
