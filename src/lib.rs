@@ -6,6 +6,11 @@
 pub mod bench;
 pub mod data;
 pub mod env;
+pub mod eval;
+pub mod experiment;
 pub mod model;
+pub mod report;
+pub mod session;
 pub mod text;
 pub mod train;
+pub mod vfs;

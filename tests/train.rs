@@ -133,4 +133,76 @@ fn bad_input_is_a_clear_error() {
     let data2 = dataset(&other, 25);
     let e = run(&data2, &r3, cfg(Method::Lcsd, 4), true).unwrap_err();
     assert!(e.to_string().contains("trained on data"), "{e}");
+    // A model whose observation spec cannot read this dataset's observations: refused up front,
+    // naming the dataset, with nothing written.
+    let mut c = cfg(Method::Lcsd, 2);
+    c.model.obs = lcsd::model::ObsSpec::State { dim: 39 };
+    c.model.state_dim = 39;
+    let r4 = dir.path().join("r4");
+    let e = run(&data, &r4, c, false).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("MiniGrid observations") && msg.contains(&data.display().to_string()),
+        "{msg}"
+    );
+    assert!(!r4.exists(), "nothing may be written for a refused run");
+    // A state dimension that disagrees with the feature map is a config error.
+    let mut c = cfg(Method::Lcsd, 2);
+    c.model.state_dim = 147;
+    let e = run(&data, &dir.path().join("r5"), c, false).unwrap_err();
+    assert!(e.to_string().contains("state_dim"), "{e}");
+}
+
+#[test]
+fn bench_train_prints_json_timings() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lcsd"))
+        .args([
+            "bench",
+            "train",
+            "--workload",
+            "ref",
+            "--repeats",
+            "1",
+            "--threads",
+            "1",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["workload"], "reference");
+    let train = v["train"].as_array().unwrap();
+    assert_eq!(train.len(), 1);
+    assert_eq!(train[0]["batch"], 256);
+    let ms = train[0]["ms_per_step"]["median_ms"].as_f64().unwrap();
+    assert!(ms > 0.0 && ms.is_finite(), "{ms}");
+    let tps = train[0]["transitions_per_s"].as_f64().unwrap();
+    assert!(
+        (tps - 256.0 / (ms / 1e3)).abs() < 1e-6 * tps,
+        "{tps} vs {ms}"
+    );
+    let samplers: Vec<String> = v["act"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| format!("{}/b{}", a["sampler"].as_str().unwrap(), a["batch"]))
+        .collect();
+    for want in ["DDIM-10/b1", "DDIM-10/b64", "DDPM-50/b1", "DDPM-50/b64"] {
+        assert!(
+            samplers.iter().any(|s| s == want),
+            "{want} missing from {samplers:?}"
+        );
+    }
+    // Bad arguments are refused.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lcsd"))
+        .args(["bench", "train", "--workload", "huge"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--workload"));
 }

@@ -17,6 +17,12 @@ pub enum BenchCmd {
         /// Timed runs per figure (the median is reported).
         #[arg(long, default_value_t = 5)]
         repeats: usize,
+        /// Thread counts (comma-separated; default: 1 and all cores).
+        #[arg(long, value_delimiter = ',')]
+        threads: Vec<usize>,
+        /// Print JSON (the default; accepted for symmetry with `bench env --json`).
+        #[arg(long)]
+        json: bool,
     },
     /// Environment throughput per level: resets/s, random steps/s, bot demos/s and bot env-steps/s,
     /// single-threaded and on all cores, with the ratio to MiniGrid 3.2.0's figures.
@@ -45,15 +51,34 @@ pub enum BenchCmd {
 
 pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
     match cmd {
-        BenchCmd::Train { workload, repeats } => {
+        BenchCmd::Train {
+            workload,
+            repeats,
+            threads,
+            json: _,
+        } => {
             use lcsd::model::{bench, Method, ModelConfig};
             let (label, cfg) = match workload.as_str() {
                 "default" => ("babyai-default", ModelConfig::babyai(Method::Lcsd)),
                 "ref" => ("reference", ModelConfig::reference_workload()),
                 other => anyhow::bail!("--workload {other}: expected default or ref"),
             };
+            let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let threads = if threads.is_empty() {
+                if all > 1 {
+                    vec![1, all]
+                } else {
+                    vec![1]
+                }
+            } else {
+                threads
+            };
+            if threads.contains(&0) || repeats == 0 {
+                anyhow::bail!("--threads must be positive and --repeats at least 1");
+            }
             let opts = bench::ModelBenchConfig {
-                repeats: repeats.max(1),
+                repeats,
+                threads,
                 ..Default::default()
             };
             let report = bench::run(label, &cfg, &opts)?;

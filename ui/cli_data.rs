@@ -1,13 +1,12 @@
 //! `lcsd gen` (expert demonstrations) and `lcsd data info` (dataset summaries).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use lcsd::data::{generate_demos, Dataset, DatasetInfo, DatasetMeta, DatasetWriter, GenConfig};
+use lcsd::data::{write_bot_dataset, Dataset, DatasetInfo, GenConfig};
 use lcsd::env::babyai::Level;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
 
 #[derive(Args)]
 pub struct GenArgs {
@@ -85,43 +84,18 @@ pub fn gen(a: GenArgs) -> Result<ExitCode> {
             },
         ),
     );
-    let t0 = Instant::now();
-    let out = generate_demos(&cfg, &|| pb.inc(1)).context("starting worker threads")?;
+    let out = write_bot_dataset(&cfg, &a.out, a.overwrite, &|| pb.inc(1))?;
     pb.finish_and_clear();
-    let gen_s = t0.elapsed().as_secs_f64();
-    let steps: usize = out.episodes.iter().map(|e| e.actions.len()).sum();
-    let mut meta = DatasetMeta::new(level.gym_id(), "expert-bot");
-    meta.seed_note = format!(
-        "level seeds {}..{} (env.reset(seed)); failed seeds are listed in extra.failed_seeds",
-        a.seed,
-        a.seed + a.episodes
-    );
-    meta.note = format!(
-        "lcsd gen --level {} --episodes {} --seed {}",
-        level.short_name(),
-        a.episodes,
-        a.seed
-    );
-    meta.extra = serde_json::json!({
-        "failed_seeds": out.failed,
-        "generation_seconds": gen_s,
-        "threads": threads,
-    });
-    let mut w =
-        DatasetWriter::with_capacity(meta, out.episodes.len(), steps).overwrite(a.overwrite);
-    for e in &out.episodes {
-        w.push(e)?;
-    }
-    let t1 = Instant::now();
-    let summary = w.finish(&a.out)?;
+    let gen_s = out.generation_seconds;
     println!(
-        "wrote {} episodes ({steps} steps) to {} in {:.1} s + {:.1} s writing: {:.1} demos/s, {:.0} env steps/s",
-        out.episodes.len(),
-        summary.dir.display(),
+        "wrote {} episodes ({} steps) to {} in {:.1} s + {:.1} s writing: {:.1} demos/s, {:.0} env steps/s",
+        out.episodes,
+        out.steps,
+        out.written.dir.display(),
         gen_s,
-        t1.elapsed().as_secs_f64(),
-        out.episodes.len() as f64 / gen_s,
-        steps as f64 / gen_s
+        out.writing_seconds,
+        out.episodes as f64 / gen_s,
+        out.steps as f64 / gen_s
     );
     if !out.failed.is_empty() {
         eprintln!(

@@ -124,8 +124,8 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
     );
     if let Some(l) = &summary.last {
         println!(
-            "last step: loss {:.4}  ddpm {:.4}  recon {:.4}  commit {:.4}  codes used {}  perplexity {:.2}  MI {:.3} bits",
-            l.total, l.ddpm, l.recon, l.commit, l.codes_used, l.perplexity, l.mi_bits
+            "last step: loss {:.4}  ddpm {:.4}  recon {:.4}  commit {:.4}  codes used {}  perplexity {:.2}  MI {:.3} bits (relative temperature: {:.3} bits)",
+            l.total, l.ddpm, l.recon, l.commit, l.codes_used, l.perplexity, l.mi_bits, l.mi_relative_bits
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -5,7 +5,17 @@
 mod cli_babyai;
 mod cli_bench;
 mod cli_data;
+mod cli_eval;
+mod cli_experiment;
+mod cli_explore;
+mod cli_gui;
+mod cli_report;
+mod cli_serve;
 mod cli_train;
+#[cfg(feature = "gui")]
+mod gui;
+#[cfg(feature = "tui")]
+mod tui;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -39,6 +49,36 @@ enum Cmd {
     },
     /// Train a method (lcsd, lang-diffusion, lisa, ...) on a dataset.
     Train(cli_train::TrainArgs),
+    /// Evaluate a checkpoint: rollouts on held-out level seeds (all cores, deterministic per
+    /// seed), success rate with a 95% Wilson interval, codebook usage, the skill-word map and MI.
+    Eval(cli_eval::EvalArgs),
+    /// Skill statistics and language retrieval of a checkpoint on a dataset (no rollouts), or of
+    /// a finished evaluation's episodes.
+    Stats(cli_eval::StatsArgs),
+    /// The paper's BabyAI table on our implementation: demonstrations, training runs over several
+    /// seeds, evaluations, held-out retrieval and a Markdown table beside the paper's numbers.
+    Experiment(cli_experiment::ExperimentArgs),
+    /// The explorer: a terminal UI on a checkpoint and a dataset, or `--script FILE` to run its
+    /// commands headless (`lcsd explore --script - <<< help` lists them).
+    Explore(cli_explore::ExploreArgs),
+    /// A CI gate on a checkpoint: codebook usage, reconstruction, retrieval and success against
+    /// thresholds; one PASS/FAIL line per check, non-zero exit when any fails.
+    Check(cli_explore::CheckArgs),
+    /// The explorer in a desktop window (egui): the same session and commands as the terminal UI,
+    /// with plots, the heatmap and scrubbers. Opens the bundled sample data by default.
+    Gui(cli_gui::GuiArgs),
+    /// Serve the web explorer (the GUI built for the browser by tools/build_web.sh) and the
+    /// sample data on localhost.
+    Serve(cli_serve::ServeArgs),
+    /// The former main job: our BabyAI bot on MiniGrid's recorded showcase episodes and a summary
+    /// of the bundled dataset.
+    Showcase,
+    /// PNG figures: training curves of runs, an evaluation's skill-word heatmap and codebook
+    /// usage chart.
+    Report {
+        #[command(subcommand)]
+        cmd: cli_report::ReportCmd,
+    },
     /// Benchmarks, printed as JSON.
     Bench {
         #[command(subcommand)]
@@ -60,7 +100,16 @@ fn main() -> ExitCode {
         Some(Cmd::Gen(a)) => cli_data::gen(a),
         Some(Cmd::Data { cmd }) => cli_data::run(cmd),
         Some(Cmd::Bench { cmd }) => cli_bench::run(cmd),
+        Some(Cmd::Report { cmd }) => cli_report::run(cmd),
         Some(Cmd::Train(a)) => cli_train::run(a),
+        Some(Cmd::Eval(a)) => cli_eval::eval(a),
+        Some(Cmd::Stats(a)) => cli_eval::stats(a),
+        Some(Cmd::Experiment(a)) => cli_experiment::run(a),
+        Some(Cmd::Explore(a)) => cli_explore::explore(a),
+        Some(Cmd::Check(a)) => cli_explore::check(a),
+        Some(Cmd::Gui(a)) => cli_gui::run(a),
+        Some(Cmd::Serve(a)) => cli_serve::run(a),
+        Some(Cmd::Showcase) => showcase(),
         None => main_job(),
     };
     match res {
@@ -72,10 +121,44 @@ fn main() -> ExitCode {
     }
 }
 
-/// `lcsd` with no arguments: the main job on the bundled sample data. For now (the explorer UI is
-/// not built yet) it checks the bundled showcase episodes against MiniGrid's recorded ones with
-/// our bot and summarises the bundled demonstration dataset.
+/// `lcsd` with no arguments: the explorer's terminal UI on the bundled sample data (checkpoint
+/// `sample_data/ckpt-gotoseq`, dataset `sample_data/gotoseq-100`). Without a terminal it says how
+/// to use the explorer headless and exits 0.
 fn main_job() -> Result<ExitCode> {
+    use std::io::IsTerminal;
+    let root = std::path::Path::new("sample_data");
+    let ckpt = root.join("ckpt-gotoseq");
+    let data = root.join("gotoseq-100");
+    let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
+    if !tty || cfg!(not(feature = "tui")) {
+        println!("lcsd: the explorer needs a terminal; without one, use its headless forms.");
+        println!("{}", cli_explore::headless_hint());
+        if ckpt.exists() && data.exists() {
+            println!(
+                "on the bundled sample: lcsd check --checkpoint {} --data {}",
+                ckpt.display(),
+                data.display()
+            );
+        }
+        println!("`lcsd --help` lists every command; `lcsd showcase` runs the BabyAI showcase.");
+        return Ok(ExitCode::SUCCESS);
+    }
+    let pre = cli_explore::preload_lines(
+        ckpt.exists().then_some(&ckpt),
+        data.exists().then_some(&data),
+    );
+    if pre.is_empty() {
+        eprintln!(
+            "note: sample_data/ not found in {}: the explorer starts empty (`load checkpoint PATH`)",
+            std::env::current_dir()?.display()
+        );
+    }
+    cli_explore::open_tui(pre)
+}
+
+/// `lcsd showcase`: our BabyAI bot on MiniGrid's recorded showcase episodes
+/// (`sample_data/snapshots`) and a summary of the bundled demonstration dataset.
+fn showcase() -> Result<ExitCode> {
     let root = std::path::Path::new("sample_data");
     if !root.join("snapshots").exists() {
         anyhow::bail!(

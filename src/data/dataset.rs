@@ -2,11 +2,16 @@
 //! schema and the manifest, and hands out zero-copy [`EpisodeView`]s.
 
 use std::collections::{BTreeMap, HashMap};
+#[cfg(not(target_arch = "wasm32"))]
 use std::fs::File;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+#[cfg(not(target_arch = "wasm32"))]
 use memmap2::Mmap;
+/// The web build has no files to map: the data file's bytes as fetched over HTTP (`crate::vfs`).
+#[cfg(target_arch = "wasm32")]
+type Mmap = std::sync::Arc<[u8]>;
 use safetensors::tensor::{Metadata, TensorInfo};
 use safetensors::{Dtype, SafeTensorError, SafeTensors};
 
@@ -74,6 +79,20 @@ impl Dataset {
         let data_path = dir.join(DATA_FILE);
         let manifest = Manifest::load(&manifest_path)?;
 
+        #[cfg(target_arch = "wasm32")]
+        let (mmap, size) = match crate::vfs::read_shared(&data_path) {
+            Ok(b) => {
+                let n = b.len() as u64;
+                (b, n)
+            }
+            Err(_) => {
+                return Err(DataError::MissingFile {
+                    path: data_path,
+                    what: "tensor file (the manifest exists but its data file does not)",
+                })
+            }
+        };
+        #[cfg(not(target_arch = "wasm32"))]
         let file = match File::open(&data_path) {
             Ok(f) => f,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -84,6 +103,7 @@ impl Dataset {
             }
             Err(e) => return Err(DataError::io(&data_path, "opening", e)),
         };
+        #[cfg(not(target_arch = "wasm32"))]
         let size = file
             .metadata()
             .map_err(|e| DataError::io(&data_path, "reading metadata of", e))?
@@ -104,8 +124,10 @@ impl Dataset {
         // SAFETY: the map is read-only and the format's writers never modify a data file in
         // place (they rename a new file over it), so the mapped bytes do not change while mapped.
         // Everything read from the map is validated before use.
+        #[cfg(not(target_arch = "wasm32"))]
         let mmap =
             unsafe { Mmap::map(&file) }.map_err(|e| DataError::io(&data_path, "mapping", e))?;
+        #[cfg(not(target_arch = "wasm32"))]
         drop(file);
 
         let (layout, hash) = if verify_hash {

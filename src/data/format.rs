@@ -513,6 +513,8 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 /// Writes `dest` atomically: `body` writes into a temporary file in `dir`, which is then flushed,
 /// fsynced and renamed over `dest`, and `dir` fsynced. Returns the size and SHA-256 (hex) of what
 /// was written.
+// On wasm32 (the web explorer, which never writes datasets) `File` is a stub without `Drop`.
+#[cfg_attr(target_arch = "wasm32", allow(clippy::drop_non_drop))]
 fn write_atomic(
     dir: &Path,
     dest: &Path,

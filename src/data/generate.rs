@@ -104,3 +104,69 @@ pub fn generate_demos(
     }
     Ok(out)
 }
+
+/// What [`write_bot_dataset`] did.
+#[derive(Clone, Debug)]
+pub struct BotDatasetSummary {
+    pub written: super::format::DatasetSummary,
+    pub episodes: usize,
+    pub steps: usize,
+    /// Seeds whose episode was left out.
+    pub failed: Vec<FailedSeed>,
+    pub generation_seconds: f64,
+    pub writing_seconds: f64,
+    pub threads: usize,
+}
+
+/// Generates `cfg`'s bot demonstrations and writes them as a dataset in `out` (atomically; an
+/// existing dataset there is replaced only with `overwrite`). `on_done` is called once per seed.
+pub fn write_bot_dataset(
+    cfg: &GenConfig,
+    out: &std::path::Path,
+    overwrite: bool,
+    on_done: &(dyn Fn() + Sync),
+) -> Result<BotDatasetSummary, super::error::DataError> {
+    use super::format::{DatasetMeta, DatasetWriter};
+    let threads = if cfg.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        cfg.threads
+    };
+    let t0 = std::time::Instant::now();
+    let gen = generate_demos(cfg, on_done).map_err(|e| {
+        super::error::DataError::io(out, "starting worker threads", std::io::Error::other(e))
+    })?;
+    let generation_seconds = t0.elapsed().as_secs_f64();
+    let steps: usize = gen.episodes.iter().map(|e| e.actions.len()).sum();
+    let (first, last) = (cfg.seed, cfg.seed + cfg.episodes);
+    let mut meta = DatasetMeta::new(cfg.level.gym_id(), "expert-bot");
+    meta.seed_note = format!(
+        "level seeds {first}..{last} (env.reset(seed)); failed seeds are listed in extra.failed_seeds"
+    );
+    meta.note = format!(
+        "lcsd gen --level {} --episodes {} --seed {}",
+        cfg.level.short_name(),
+        cfg.episodes,
+        cfg.seed
+    );
+    meta.extra = serde_json::json!({
+        "failed_seeds": gen.failed,
+        "generation_seconds": generation_seconds,
+        "threads": threads,
+    });
+    let mut w = DatasetWriter::with_capacity(meta, gen.episodes.len(), steps).overwrite(overwrite);
+    for e in &gen.episodes {
+        w.push(e)?;
+    }
+    let t1 = std::time::Instant::now();
+    let written = w.finish(out)?;
+    Ok(BotDatasetSummary {
+        written,
+        episodes: gen.episodes.len(),
+        steps,
+        failed: gen.failed,
+        generation_seconds,
+        writing_seconds: t1.elapsed().as_secs_f64(),
+        threads,
+    })
+}

@@ -32,7 +32,10 @@ pub use format::{
     T_ACTIONS, T_DIRECTIONS, T_EPISODE_MAX_STEPS, T_EPISODE_OFFSETS, T_EPISODE_SEEDS,
     T_EPISODE_SUCCESS, T_INSTRUCTIONS, T_INSTRUCTION_OFFSETS, T_OBSERVATIONS,
 };
-pub use generate::{demo_episode, generate_demos, FailedSeed, GenConfig, GenOutput};
+pub use generate::{
+    demo_episode, generate_demos, write_bot_dataset, BotDatasetSummary, FailedSeed, GenConfig,
+    GenOutput,
+};
 pub use info::{instruction_template, DatasetInfo, CONNECTIVES, LENGTH_BINS, TOP_TEMPLATES};
 pub use info::{ActionCount, ConnectiveCount, LengthBin, LengthStats, TemplateCount};
 pub use manifest::{seeds_overlap, EvalSeedPolicy, Manifest, SeedSet, TensorSpec};

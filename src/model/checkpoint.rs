@@ -151,7 +151,7 @@ fn tmp_path(path: &Path) -> PathBuf {
 
 /// The configuration and tensors of a checkpoint file.
 pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tensor>)> {
-    let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
+    let bytes = crate::vfs::read(path).map_err(|source| ModelError::Io {
         path: path.to_path_buf(),
         action: "reading the checkpoint",
         source,

@@ -7,20 +7,27 @@
 
 /// Soft assignments (B · M, row-major), `softmax(−‖x_i − z_k‖² / 2)` computed stably in f64.
 pub fn soft_assignment(x: &[f32], codes: &[f32], dim: usize) -> Vec<f64> {
+    soft_assignment_tau(x, codes, dim, 1.0)
+}
+
+/// Soft assignments with temperature `tau`: `softmax(−‖x_i − z_k‖² / (2 tau))` (`tau = 1` is
+/// SPEC.md §6's definition).
+pub fn soft_assignment_tau(x: &[f32], codes: &[f32], dim: usize, tau: f64) -> Vec<f64> {
     let m = codes.len() / dim;
+    let scale = 0.5 / tau;
     let mut out = Vec::with_capacity(x.len() / dim * m);
     for xi in x.chunks_exact(dim) {
         let logits: Vec<f64> = codes
             .chunks_exact(dim)
             .map(|c| {
-                -0.5 * xi
-                    .iter()
-                    .zip(c)
-                    .map(|(a, b)| {
-                        let d = *a as f64 - *b as f64;
-                        d * d
-                    })
-                    .sum::<f64>()
+                -scale
+                    * xi.iter()
+                        .zip(c)
+                        .map(|(a, b)| {
+                            let d = *a as f64 - *b as f64;
+                            d * d
+                        })
+                        .sum::<f64>()
             })
             .collect();
         let mx = logits.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
@@ -39,12 +46,55 @@ pub fn entropy_bits(p: &[f64]) -> f64 {
 /// `H(Z) − H(Z|X)` in bits for encoder outputs `x` (B · d) and `codes` (M · d); 0 for an empty
 /// batch.
 pub fn mutual_information_bits(x: &[f32], codes: &[f32], dim: usize) -> f64 {
+    mutual_information_bits_tau(x, codes, dim, 1.0)
+}
+
+/// Mean squared distance between distinct codes (0 with fewer than two codes).
+pub fn mean_code_sq_distance(codes: &[f32], dim: usize) -> f64 {
+    let rows: Vec<&[f32]> = codes.chunks_exact(dim).collect();
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for (j, a) in rows.iter().enumerate() {
+        for b in &rows[j + 1..] {
+            sum += a
+                .iter()
+                .zip(b.iter())
+                .map(|(u, v)| (*u as f64 - *v as f64).powi(2))
+                .sum::<f64>();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        sum / n as f64
+    }
+}
+
+/// The same MI with the temperature set relative to the codebook's spread:
+/// `tau = relative · mean_{j≠k} ‖z_j − z_k‖²`. With SPEC's `tau = 1` the MI is ~0 whenever codes
+/// and encoder outputs sit within distance ≪ 1 of each other (as they do in BabyAI training),
+/// whatever the assignment structure; this scale-free variant shows how the structure evolves.
+pub fn mutual_information_bits_relative(
+    x: &[f32],
+    codes: &[f32],
+    dim: usize,
+    relative: f64,
+) -> f64 {
+    let spread = mean_code_sq_distance(codes, dim);
+    if spread <= 0.0 || relative <= 0.0 || !spread.is_finite() {
+        return 0.0;
+    }
+    mutual_information_bits_tau(x, codes, dim, relative * spread)
+}
+
+/// `H(Z) − H(Z|X)` in bits with soft assignments at temperature `tau`.
+pub fn mutual_information_bits_tau(x: &[f32], codes: &[f32], dim: usize, tau: f64) -> f64 {
     let m = codes.len() / dim;
     let b = x.len() / dim;
     if b == 0 || m == 0 {
         return 0.0;
     }
-    let p = soft_assignment(x, codes, dim);
+    let p = soft_assignment_tau(x, codes, dim, tau);
     let mut mean = vec![0f64; m];
     let mut h_cond = 0.0;
     for row in p.chunks_exact(m) {
@@ -120,6 +170,33 @@ mod tests {
         let p = soft_assignment(&[1.0, 2.0], &[0.0, 0.0, 1.0, 1.0, 5.0, 5.0], 2);
         assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-12);
         assert!(p[1] > p[0] && p[0] > p[2]);
+    }
+
+    #[test]
+    fn relative_mi_is_scale_free_and_sees_structure_spec_mi_misses() {
+        let (m, d) = (4, 2);
+        // Codes and outputs within distance << 1: SPEC's tau = 1 sees almost nothing...
+        let codes: Vec<f32> = (0..m).flat_map(|k| [0.01 * k as f32, 0.0]).collect();
+        let x: Vec<f32> = (0..40)
+            .flat_map(|i| [0.01 * (i % m) as f32 + 0.0005, 0.0])
+            .collect();
+        assert!(mutual_information_bits(&x, &codes, d) < 1e-3);
+        // ...the relative temperature sees the 4 clusters (close to 2 bits).
+        let rel = mutual_information_bits_relative(&x, &codes, d, 0.01);
+        assert!(rel > 1.5 && rel <= 2.0 + 1e-9, "{rel}");
+        // Scaling everything by 1000 changes nothing.
+        let s = |v: &[f32]| v.iter().map(|a| a * 1000.0).collect::<Vec<f32>>();
+        let rel2 = mutual_information_bits_relative(&s(&x), &s(&codes), d, 0.01);
+        assert!((rel - rel2).abs() < 1e-6, "{rel} vs {rel2}");
+        // All outputs on one code: no information.
+        let one: Vec<f32> = (0..40).flat_map(|_| [0.0f32, 0.0]).collect();
+        assert!(mutual_information_bits_relative(&one, &codes, d, 0.01) < 1e-6);
+        // One code: 0, not NaN.
+        assert_eq!(
+            mutual_information_bits_relative(&x, &codes[..2], d, 0.1),
+            0.0
+        );
+        assert!((mean_code_sq_distance(&[0.0, 0.0, 3.0, 4.0], 2) - 25.0).abs() < 1e-12);
     }
 
     #[test]

@@ -123,6 +123,8 @@ mod x86 {
 }
 
 #[inline]
+// Only called on x86_64 (the web build is wasm32).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {

@@ -132,6 +132,8 @@ unsafe fn adamw2_avx2(
     adamw2_generic(p, g0, g1, m, v, c)
 }
 
+// Only called on x86_64 (the web build is wasm32).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {

@@ -179,6 +179,9 @@ pub struct ModelConfig {
     pub w_rec: f64,
     /// Commitment weight w_commit (paper: 1.0).
     pub w_commit: f64,
+    /// Temperature of the logged `mi_relative_bits`, relative to the codebook's mean squared
+    /// inter-code distance (`mi_bits` is SPEC.md §6's, temperature 1). Measurement only.
+    pub mi_relative_temperature: f64,
     /// Codebook-term weight (VQ-VAE: 1.0), unused with EMA updates.
     pub w_codebook: f64,
     /// Optimizer (per-group learning rates).
@@ -215,6 +218,7 @@ impl Default for ModelConfig {
             gamma: 5.0,
             w_rec: 0.01,
             w_commit: 1.0,
+            mi_relative_temperature: 0.1,
             w_codebook: 1.0,
             optim: OptimConfig::default(),
         }
@@ -457,6 +461,7 @@ impl ModelConfig {
             ("w_rec", self.w_rec),
             ("w_commit", self.w_commit),
             ("w_codebook", self.w_codebook),
+            ("mi_relative_temperature", self.mi_relative_temperature),
             ("optim.lr_policy", self.optim.lr_policy),
             ("optim.lr_skill", self.optim.lr_skill),
             ("optim.eps", self.optim.eps),
@@ -834,6 +839,9 @@ pub struct StepReport {
     pub perplexity: f64,
     /// SPEC.md §6 MI of the batch's encoder outputs, bits.
     pub mi_bits: f64,
+    /// The same with the temperature relative to the codebook's spread
+    /// ([`ModelConfig::mi_relative_temperature`]), bits.
+    pub mi_relative_bits: f64,
     /// Codes reset after this step.
     pub reinit: Vec<ReinitEvent>,
 }
@@ -1254,16 +1262,23 @@ impl Model {
         epoch: u64,
         rng: &mut ModelRng,
     ) -> Result<StepReport> {
-        let (codes_used, perplexity, mi_bits) = match &self.codebook {
+        let (codes_used, perplexity, mi_bits, mi_relative_bits) = match &self.codebook {
             Some(cb) => {
                 let counts = mi::usage_counts(&l.stats.indices, cb.num_codes());
+                let codes = cb.codes()?;
                 (
                     mi::codes_used(&counts),
                     mi::perplexity(&counts),
-                    mi::mutual_information_bits(&l.stats.z, &cb.codes()?, cb.dim()),
+                    mi::mutual_information_bits(&l.stats.z, &codes, cb.dim()),
+                    mi::mutual_information_bits_relative(
+                        &l.stats.z,
+                        &codes,
+                        cb.dim(),
+                        self.cfg.mi_relative_temperature,
+                    ),
                 )
             }
-            None => (0, 0.0, 0.0),
+            None => (0, 0.0, 0.0, 0.0),
         };
         let reinit = self.after_step(&l.stats, iteration, epoch, rng)?;
         Ok(StepReport {
@@ -1275,6 +1290,7 @@ impl Model {
             codes_used,
             perplexity,
             mi_bits,
+            mi_relative_bits,
             reinit,
         })
     }

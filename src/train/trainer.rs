@@ -136,7 +136,8 @@ impl CheckpointMeta {
     pub fn load(dir: &Path) -> Result<(PathBuf, CheckpointMeta)> {
         let dir = resolve_ckpt_dir(dir);
         let path = dir.join("checkpoint.json");
-        let text = std::fs::read_to_string(&path).map_err(io(&path, "reading the checkpoint"))?;
+        let text =
+            crate::vfs::read_to_string(&path).map_err(io(&path, "reading the checkpoint"))?;
         let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|e| TrainError::Config {
             path: path.clone(),
             msg: format!("not a valid lcsd checkpoint description: {e}"),
@@ -157,12 +158,12 @@ impl CheckpointMeta {
 /// A run folder or its `ckpt/` folder -> the checkpoint folder (falling back to the previous one
 /// if a crash happened while swapping).
 pub fn resolve_ckpt_dir(dir: &Path) -> PathBuf {
-    if dir.join("checkpoint.json").exists() {
+    if crate::vfs::exists(&dir.join("checkpoint.json")) {
         return dir.to_path_buf();
     }
     for name in ["ckpt", "ckpt.old"] {
         let d = dir.join(name);
-        if d.join("checkpoint.json").exists() {
+        if crate::vfs::exists(&d.join("checkpoint.json")) {
             return d;
         }
     }
@@ -304,6 +305,14 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         .map(|&i| cache.embedding(i).expect("interned"))
         .collect();
     let features = cfg.model.obs.build();
+    // Every dataset of format version 1 holds MiniGrid image observations; a continuous-state
+    // feature map cannot read them. Refuse before anything is written.
+    if let crate::model::ObsSpec::State { dim } = cfg.model.obs {
+        return Err(TrainError::Mismatch(format!(
+            "{}: the dataset holds MiniGrid observations (7x7x3 image + direction) but the model's observation spec is a continuous state of {dim} values; use `obs = {{ kind = \"minigrid151\" }}` or `{{ kind = \"minigrid-onehot\" }}` in [model]",
+            opts.data.display()
+        )));
+    }
     let data_id = DataId {
         dir: opts.data.display().to_string(),
         level: ds.level().to_string(),
@@ -455,6 +464,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                     "codes_used": report.codes_used,
                     "perplexity": report.perplexity,
                     "mi_bits": report.mi_bits,
+                    "mi_relative_bits": report.mi_relative_bits,
                     "reinit": report.reinit,
                 });
                 writeln!(metrics, "{line}").map_err(io(&metrics_path, "writing"))?;

@@ -1,0 +1,787 @@
+//! Rollouts: a checkpoint acts in BabyAI levels on evaluation seeds, on all cores, with the same
+//! results whatever the number of threads.
+//!
+//! **Seeds.** Episode `i` of an evaluation with `--seed S` uses level seed
+//! `1_000_000_000 + S · 1_000_000 + i` (inside the range `[1e9, 2e9)` that dataset manifests
+//! reserve for evaluation, one block of a million seeds per `S`, `S < 1000`), unless an explicit
+//! first seed is given. Any seed in the checkpoint's training seeds is refused.
+//!
+//! **Determinism.** Episodes are cut into fixed chunks of [`CHUNK`] environments that step in
+//! lockstep (one batched policy call per step; finished episodes drop out of the batch). Chunk
+//! `c` draws its diffusion noise from its own generator, seeded from `(S, c)`, and the policy
+//! runs single-threaded inside a chunk, so a chunk's episodes depend only on `(S, c)`; chunks run
+//! in parallel with rayon and are collected in order.
+//!
+//! **Success** is the mission completed before the level's step limit (reward > 0), as in
+//! BabyAI; an episode ends on success, on failure (the verifier says the mission can no longer
+//! be completed, e.g. the wrong object was picked up) or on truncation at `max_steps`.
+
+use super::error::{EvalError, Result};
+use super::load::{check_babyai_spaces, sampler_name, LoadedCheckpoint};
+use super::stats::{
+    codebook_stats, count_codes, wilson, CodebookStats, SkillWordMap, StopWords, Z_95,
+};
+use crate::data::DEFAULT_EVAL_SEED_START;
+use crate::env::babyai::{generate, BabyAiEnv, Level};
+use crate::env::grid::Action;
+use crate::model::{ModelRng, ObsFeatures, Policy, SamplerSpec, SkillId, SkillTracker};
+use crate::text::EmbeddingCache;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Instant;
+
+/// Environments stepping in lockstep per chunk. Part of what determines the results (it fixes
+/// which episodes share a noise generator), so it is a constant, not an option.
+pub const CHUNK: usize = 32;
+/// First default evaluation seed (BabyAI evaluates from 1e9).
+pub const EVAL_SEED_BASE: u64 = DEFAULT_EVAL_SEED_START;
+/// Seeds per `--seed` block.
+pub const EVAL_SEEDS_PER_RUN: u64 = 1_000_000;
+/// `summary.json`'s `format`.
+pub const SUMMARY_FORMAT: &str = "lcsd-eval";
+/// Its version.
+pub const SUMMARY_VERSION: u32 = 1;
+/// File names inside an evaluation's output folder.
+pub const EPISODES_FILE: &str = "episodes.jsonl";
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// The level seeds of an evaluation: `first .. first + episodes`, where `first` is
+/// `1_000_000_000 + seed · 1_000_000` unless `first_seed` is given.
+pub fn eval_seeds(
+    seed: u64,
+    episodes: usize,
+    first_seed: Option<u64>,
+) -> Result<std::ops::Range<u64>> {
+    let n = episodes as u64;
+    let first = match first_seed {
+        Some(f) => f,
+        None => {
+            if seed >= 1000 {
+                return Err(EvalError::Invalid(format!(
+                    "--seed {seed}: the default evaluation seeds 1e9 + S * 1e6 + i stay in the reserved range [1e9, 2e9) only for S < 1000; choose a smaller --seed or give --first-seed"
+                )));
+            }
+            if n > EVAL_SEEDS_PER_RUN {
+                return Err(EvalError::Invalid(format!(
+                    "{episodes} episodes: at most {EVAL_SEEDS_PER_RUN} per --seed (the next seed's block would overlap); give --first-seed for more"
+                )));
+            }
+            EVAL_SEED_BASE + seed * EVAL_SEEDS_PER_RUN
+        }
+    };
+    let end = first.checked_add(n).ok_or_else(|| {
+        EvalError::Invalid(format!(
+            "--first-seed {first} + {episodes} episodes overflows"
+        ))
+    })?;
+    Ok(first..end)
+}
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// A run folder or its `ckpt/` folder.
+    pub checkpoint: PathBuf,
+    /// The level; `None` = the level of the checkpoint's training data.
+    pub level: Option<Level>,
+    /// Number of episodes (at least 1).
+    pub episodes: usize,
+    /// Evaluation seed S (level seeds and diffusion noise derive from it).
+    pub seed: u64,
+    /// Level seed of episode 0, instead of the default `1e9 + S · 1e6`.
+    pub first_seed: Option<u64>,
+    /// Sampler; `None` = the checkpoint's configured one.
+    pub sampler: Option<SamplerSpec>,
+    /// Worker threads; 0 = all cores.
+    pub threads: usize,
+    /// Stop words of the skill-word map; `None` = [`StopWords::for_level`].
+    pub stop_words: Option<StopWords>,
+    /// Write `episodes.jsonl` and `summary.json` here.
+    pub out: Option<PathBuf>,
+}
+
+impl EvalOptions {
+    /// `episodes` episodes of the checkpoint's own level with seed `seed`, everything else
+    /// default.
+    pub fn new(checkpoint: impl Into<PathBuf>, episodes: usize, seed: u64) -> Self {
+        EvalOptions {
+            checkpoint: checkpoint.into(),
+            level: None,
+            episodes,
+            seed,
+            first_seed: None,
+            sampler: None,
+            threads: 0,
+            stop_words: None,
+            out: None,
+        }
+    }
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    /// Mission completed (reward > 0).
+    Success,
+    /// The verifier declared the mission failed.
+    Failure,
+    /// The step limit was reached.
+    Truncated,
+}
+
+/// One line of `episodes.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeRecord {
+    /// Position in the evaluation (0-based).
+    pub index: usize,
+    /// Level seed.
+    pub seed: u64,
+    pub instruction: String,
+    pub success: bool,
+    pub outcome: Outcome,
+    /// Actions taken.
+    pub steps: usize,
+    /// The episode's return (BabyAI: `1 − 0.9 · steps / max_steps` on success, else 0).
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// The level's step limit.
+    pub max_steps: u32,
+    /// The skill in force at every step (empty for methods without skills).
+    pub skills: Vec<SkillId>,
+    /// The action taken at every step (MiniGrid indices).
+    pub actions: Vec<u8>,
+}
+
+/// Counts of each [`Outcome`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OutcomeCounts {
+    pub success: usize,
+    pub failure: usize,
+    pub truncated: usize,
+}
+
+/// `summary.json`: the figures of one evaluation. `records` (the episodes) is not part of the
+/// JSON; it travels in `episodes.jsonl`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub format: String,
+    pub version: u32,
+    /// The checkpoint folder.
+    pub checkpoint: String,
+    pub method: String,
+    /// Optimizer steps of the checkpoint.
+    pub train_iteration: u64,
+    /// Gym id of the evaluated level.
+    pub level: String,
+    /// Level of the training data.
+    pub trained_level: String,
+    pub episodes: usize,
+    /// Evaluation seed S.
+    pub seed: u64,
+    /// Level seeds `first_seed .. first_seed + episodes`.
+    pub first_seed: u64,
+    /// How the level seeds were chosen.
+    pub seed_rule: String,
+    pub sampler: SamplerSpec,
+    /// `DDIM-10`, `DDPM-50`.
+    pub sampler_name: String,
+    /// Environments per lockstep chunk.
+    pub chunk: usize,
+    /// Worker threads used (the results do not depend on it).
+    pub threads: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    /// 95% Wilson score interval of the success rate.
+    pub ci95: [f64; 2],
+    pub outcomes: OutcomeCounts,
+    pub mean_return: f64,
+    /// Mean episode length in steps.
+    pub mean_steps: f64,
+    /// Mean length of the successful episodes (`None` without successes).
+    pub mean_steps_success: Option<f64>,
+    /// Usage of the skills chosen during the evaluation (`None`: not applicable).
+    pub codebook: Option<CodebookStats>,
+    /// Plug-in MI between the selected code and instruction words, bits (`None`: not
+    /// applicable).
+    pub skill_word_mi_bits: Option<f64>,
+    /// LISA's skill-word map of the evaluation (`None`: not applicable).
+    pub skill_word_map: Option<SkillWordMap>,
+    pub stop_words: Vec<String>,
+    /// Why the skill statistics are absent, when they are.
+    pub not_applicable: Option<String>,
+    pub elapsed_s: f64,
+    pub episodes_per_s: f64,
+    pub steps_per_s: f64,
+    pub lcsd_version: String,
+    /// The episodes (also in `episodes.jsonl`).
+    #[serde(skip)]
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// Per-code usage and the skill-word map of evaluated episodes. The codebook has `num_codes`
+/// codes.
+pub fn skill_stats(
+    records: &[EpisodeRecord],
+    num_codes: usize,
+    stop: &StopWords,
+) -> (CodebookStats, SkillWordMap) {
+    let mut counts = vec![0u64; num_codes];
+    for r in records {
+        for (c, k) in counts.iter_mut().zip(count_codes(&r.skills, num_codes)) {
+            *c += k;
+        }
+    }
+    let map = SkillWordMap::build(
+        records
+            .iter()
+            .map(|r| (r.instruction.as_str(), r.skills.as_slice())),
+        num_codes,
+        stop,
+    );
+    (codebook_stats(&counts), map)
+}
+
+/// Seed of chunk `c`'s noise generator.
+fn chunk_seed(seed: u64, chunk: u64) -> u64 {
+    // splitmix64 of the pair, so neighbouring (seed, chunk) pairs give unrelated streams.
+    let mut z = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(chunk.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED03));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+struct Running {
+    env: BabyAiEnv,
+    text: std::sync::Arc<[f32]>,
+    tracker: SkillTracker,
+    skills: Vec<SkillId>,
+    actions: Vec<u8>,
+    ret: f64,
+    outcome: Option<Outcome>,
+}
+
+/// Runs the episodes of one chunk (`seeds`, the first of which is episode `first_index`) to the
+/// end; `done` is told of every finished episode.
+#[allow(clippy::too_many_arguments)]
+fn run_chunk(
+    policy: &Policy,
+    features: &dyn ObsFeatures,
+    cache: &EmbeddingCache,
+    level: Level,
+    seeds: &[u64],
+    first_index: usize,
+    sampler: &SamplerSpec,
+    rng_seed: u64,
+    done: &mpsc::Sender<usize>,
+) -> Result<Vec<EpisodeRecord>> {
+    let mut rng = ModelRng::new(rng_seed);
+    let mut envs: Vec<Running> = Vec::with_capacity(seeds.len());
+    for &s in seeds {
+        let env = generate(level, s).env;
+        let text = cache.get(&env.mission)?;
+        envs.push(Running {
+            env,
+            text,
+            tracker: SkillTracker::new(),
+            skills: Vec::new(),
+            actions: Vec::new(),
+            ret: 0.0,
+            outcome: None,
+        });
+    }
+    let (s_dim, l_dim) = (policy.cfg.state_dim, policy.cfg.text_dim);
+    let mut active: Vec<usize> = (0..envs.len()).collect();
+    let mut images = Vec::with_capacity(envs.len());
+    let mut dirs = Vec::with_capacity(envs.len());
+    let mut text = Vec::with_capacity(envs.len() * l_dim);
+    let mut trackers = Vec::with_capacity(envs.len());
+    while !active.is_empty() {
+        images.clear();
+        dirs.clear();
+        text.clear();
+        trackers.clear();
+        for &i in &active {
+            let r = &envs[i];
+            images.push(r.env.obs());
+            dirs.push(r.env.world.agent_dir);
+            text.extend_from_slice(&r.text);
+            trackers.push(r.tracker);
+        }
+        let obs = features
+            .minigrid_vec(&images, &dirs)
+            .map_err(crate::model::ModelError::from)?;
+        debug_assert_eq!(obs.len(), active.len() * s_dim);
+        let act = policy.act_slices(&obs, &text, &mut trackers, sampler, &mut rng)?;
+        let discrete = act.discrete.as_ref().ok_or_else(|| {
+            EvalError::ObsMismatch("the policy did not return discrete actions".into())
+        })?;
+        for (row, &i) in active.iter().enumerate() {
+            let r = &mut envs[i];
+            r.tracker = trackers[row];
+            let a = Action::from_index(discrete[row] as u8).ok_or_else(|| {
+                EvalError::ObsMismatch(format!(
+                    "the policy chose action {} (BabyAI has {})",
+                    discrete[row],
+                    Action::COUNT
+                ))
+            })?;
+            if let Some(k) = act.skills[row] {
+                r.skills.push(k);
+            }
+            r.actions.push(a.index());
+            let step = r.env.step(a);
+            r.ret += step.reward;
+            if step.reward > 0.0 {
+                r.outcome = Some(Outcome::Success);
+            } else if step.terminated {
+                r.outcome = Some(Outcome::Failure);
+            } else if step.truncated {
+                r.outcome = Some(Outcome::Truncated);
+            }
+            if r.outcome.is_some() {
+                let _ = done.send(1);
+            }
+        }
+        active.retain(|&i| envs[i].outcome.is_none());
+    }
+    Ok(envs
+        .into_iter()
+        .zip(seeds)
+        .enumerate()
+        .map(|(k, (r, &seed))| {
+            let outcome = r.outcome.unwrap_or(Outcome::Truncated);
+            EpisodeRecord {
+                index: first_index + k,
+                seed,
+                instruction: r.env.mission,
+                success: outcome == Outcome::Success,
+                outcome,
+                steps: r.actions.len(),
+                ret: r.ret,
+                max_steps: r.env.world.max_steps,
+                skills: r.skills,
+                actions: r.actions,
+            }
+        })
+        .collect())
+}
+
+/// Runs an evaluation: loads the checkpoint, checks the level and the seeds, rolls out on all
+/// cores, summarises, and writes `episodes.jsonl` and `summary.json` into `opts.out` if given.
+/// `progress(done, total)` is called from the calling thread as episodes finish.
+pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize)) -> Result<EvalSummary> {
+    let ck = LoadedCheckpoint::load(&opts.checkpoint)?;
+    evaluate_loaded(&ck, opts, progress)
+}
+
+/// [`evaluate`] on an already loaded checkpoint (`opts.checkpoint` is only recorded).
+pub fn evaluate_loaded(
+    ck: &LoadedCheckpoint,
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<EvalSummary> {
+    if opts.episodes == 0 {
+        return Err(EvalError::Invalid("--episodes must be at least 1".into()));
+    }
+    let cfg = &ck.policy.cfg;
+    let trained_level = ck.meta.data.level.clone();
+    let level = match opts.level {
+        Some(l) => l,
+        None => Level::from_name(&trained_level).map_err(|e| {
+            EvalError::Invalid(format!(
+                "{}: the training data's level '{trained_level}' is not a BabyAI level this build generates ({e}); give --level",
+                ck.dir.display()
+            ))
+        })?,
+    };
+    check_babyai_spaces(cfg, &ck.dir, level.gym_id())?;
+    let seeds = eval_seeds(opts.seed, opts.episodes, opts.first_seed)?;
+    if let Some(seed) = ck.meta.data.seeds.first_in_range(seeds.start, seeds.end) {
+        return Err(EvalError::SeedOverlap {
+            seed,
+            dataset: ck.meta.data.dir.clone(),
+            start: EVAL_SEED_BASE,
+        });
+    }
+    let sampler = opts.sampler.unwrap_or(cfg.sampler);
+    if let SamplerSpec::Ddim { steps, .. } = sampler {
+        if steps == 0 || steps > cfg.diffusion_steps {
+            return Err(EvalError::Invalid(format!(
+                "DDIM with {steps} steps: must be in 1..={} (the model's diffusion steps)",
+                cfg.diffusion_steps
+            )));
+        }
+    }
+    let stop = opts
+        .stop_words
+        .clone()
+        .unwrap_or_else(|| StopWords::for_level(level.short_name()));
+    let threads = if opts.threads == 0 {
+        crate::model::fused::default_threads()
+    } else {
+        opts.threads
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| EvalError::Invalid(format!("cannot start {threads} threads: {e}")))?;
+    let features = cfg.obs.build();
+    let all: Vec<u64> = seeds.clone().collect();
+    let chunks: Vec<(usize, &[u64])> = all.chunks(CHUNK).enumerate().collect();
+    let total = all.len();
+    let t0 = Instant::now();
+    let (tx, rx) = mpsc::channel::<usize>();
+    let results: Vec<Result<Vec<EpisodeRecord>>> = std::thread::scope(|scope| {
+        let worker = scope.spawn(|| {
+            let tx = tx;
+            pool.install(|| {
+                chunks
+                    .par_iter()
+                    .map(|&(c, s)| {
+                        run_chunk(
+                            &ck.policy,
+                            features.as_ref(),
+                            &ck.cache,
+                            level,
+                            s,
+                            c * CHUNK,
+                            &sampler,
+                            chunk_seed(opts.seed, c as u64),
+                            &tx,
+                        )
+                    })
+                    .collect()
+            })
+        });
+        let mut done = 0;
+        progress(0, total);
+        // Ends when the worker drops the last sender.
+        for k in rx.iter() {
+            done += k;
+            progress(done, total);
+        }
+        worker
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p))
+    });
+    let mut records = Vec::with_capacity(total);
+    for r in results {
+        records.extend(r?);
+    }
+    let elapsed_s = t0.elapsed().as_secs_f64();
+
+    let n = records.len();
+    let nf = n as f64;
+    let successes = records.iter().filter(|r| r.success).count();
+    let mut outcomes = OutcomeCounts::default();
+    for r in &records {
+        match r.outcome {
+            Outcome::Success => outcomes.success += 1,
+            Outcome::Failure => outcomes.failure += 1,
+            Outcome::Truncated => outcomes.truncated += 1,
+        }
+    }
+    let steps: usize = records.iter().map(|r| r.steps).sum();
+    let success_steps: usize = records.iter().filter(|r| r.success).map(|r| r.steps).sum();
+    let (lo, hi) = wilson(successes as u64, n as u64, Z_95);
+    let (codebook, mi, map, not_applicable) = if cfg.method.uses_skills() {
+        let (cs, map) = skill_stats(&records, cfg.num_codes, &stop);
+        (
+            Some(cs),
+            Some(map.mutual_information_bits()),
+            Some(map),
+            None,
+        )
+    } else {
+        (
+            None,
+            None,
+            None,
+            Some(format!(
+                "{} has no skills: codebook statistics and the skill-word map do not apply",
+                cfg.method
+            )),
+        )
+    };
+    let summary = EvalSummary {
+        format: SUMMARY_FORMAT.into(),
+        version: SUMMARY_VERSION,
+        checkpoint: ck.dir.display().to_string(),
+        method: cfg.method.name().into(),
+        train_iteration: ck.meta.iteration,
+        level: level.gym_id().into(),
+        trained_level,
+        episodes: n,
+        seed: opts.seed,
+        first_seed: seeds.start,
+        seed_rule: match opts.first_seed {
+            Some(f) => format!("explicit: {f} + i"),
+            None => format!("{EVAL_SEED_BASE} + seed * {EVAL_SEEDS_PER_RUN} + i"),
+        },
+        sampler,
+        sampler_name: sampler_name(&sampler, cfg.diffusion_steps),
+        chunk: CHUNK,
+        threads,
+        successes,
+        success_rate: successes as f64 / nf,
+        ci95: [lo, hi],
+        outcomes,
+        mean_return: records.iter().map(|r| r.ret).sum::<f64>() / nf,
+        mean_steps: steps as f64 / nf,
+        mean_steps_success: (successes > 0).then(|| success_steps as f64 / successes as f64),
+        codebook,
+        skill_word_mi_bits: mi,
+        skill_word_map: map,
+        stop_words: stop.words().map(String::from).collect(),
+        not_applicable,
+        elapsed_s,
+        episodes_per_s: nf / elapsed_s.max(1e-9),
+        steps_per_s: steps as f64 / elapsed_s.max(1e-9),
+        lcsd_version: env!("CARGO_PKG_VERSION").into(),
+        records,
+    };
+    if let Some(out) = &opts.out {
+        write_outputs(out, &summary)?;
+    }
+    Ok(summary)
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
+    let mut f = std::fs::File::create(&tmp).map_err(EvalError::io(&tmp, "creating"))?;
+    f.write_all(bytes).map_err(EvalError::io(&tmp, "writing"))?;
+    f.sync_all().map_err(EvalError::io(&tmp, "syncing"))?;
+    std::fs::rename(&tmp, path).map_err(EvalError::io(path, "renaming into place"))
+}
+
+/// Writes `DIR/episodes.jsonl` (one [`EpisodeRecord`] per line) and `DIR/summary.json`, each
+/// atomically, the summary last.
+pub fn write_outputs(dir: &Path, summary: &EvalSummary) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(EvalError::io(dir, "creating the output folder"))?;
+    let mut lines = Vec::new();
+    for r in &summary.records {
+        serde_json::to_writer(&mut lines, r)
+            .map_err(|e| EvalError::Invalid(format!("serialising episode {}: {e}", r.index)))?;
+        lines.push(b'\n');
+    }
+    write_atomic(&dir.join(EPISODES_FILE), &lines)?;
+    let json = serde_json::to_vec_pretty(summary)
+        .map_err(|e| EvalError::Invalid(format!("serialising the summary: {e}")))?;
+    write_atomic(&dir.join(SUMMARY_FILE), &json)
+}
+
+/// Reads an `episodes.jsonl`. A line that is not a complete record (a truncated or corrupt
+/// file) is an error `FILE:LINE: problem`; so is an empty file.
+pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
+    let text = std::fs::read(path).map_err(EvalError::io(path, "reading the episodes file"))?;
+    let corrupt = |line: usize, message: String| EvalError::Corrupt {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let text = String::from_utf8(text).map_err(|e| {
+        let line = 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count();
+        corrupt(
+            line,
+            "not UTF-8 text: not an episodes file, or a corrupt one".into(),
+        )
+    })?;
+    if text.trim().is_empty() {
+        return Err(corrupt(
+            1,
+            "the file holds no episode records (an empty evaluation file); rerun `lcsd eval --out`"
+                .into(),
+        ));
+    }
+    let ends_cleanly = text.ends_with('\n');
+    let lines: Vec<&str> = text.lines().collect();
+    let mut out = Vec::with_capacity(lines.len());
+    for (k, line) in lines.iter().enumerate() {
+        let no = k + 1;
+        let last = no == lines.len();
+        if line.trim().is_empty() {
+            return Err(corrupt(
+                no,
+                "empty line where an episode record was expected".into(),
+            ));
+        }
+        let r: EpisodeRecord = serde_json::from_str(line).map_err(|e| {
+            if last && !ends_cleanly {
+                corrupt(
+                    no,
+                    format!(
+                        "incomplete last record ({e}): the file is truncated; rerun the evaluation"
+                    ),
+                )
+            } else {
+                corrupt(no, format!("not a valid episode record: {e}"))
+            }
+        })?;
+        if r.actions.len() != r.steps || (!r.skills.is_empty() && r.skills.len() != r.steps) {
+            return Err(corrupt(
+                no,
+                format!(
+                    "episode {} has {} steps but {} actions and {} skills",
+                    r.index,
+                    r.steps,
+                    r.actions.len(),
+                    r.skills.len()
+                ),
+            ));
+        }
+        if !r.ret.is_finite() {
+            return Err(corrupt(
+                no,
+                format!("episode {}: non-finite return", r.index),
+            ));
+        }
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// Reads a `summary.json`, and its episodes from `episodes.jsonl` beside it when that exists.
+pub fn read_summary(path: &Path) -> Result<EvalSummary> {
+    let text = std::fs::read_to_string(path).map_err(EvalError::io(path, "reading the summary"))?;
+    let mut s: EvalSummary = serde_json::from_str(&text).map_err(|e| EvalError::Corrupt {
+        path: path.to_path_buf(),
+        line: e.line(),
+        message: format!("not a valid evaluation summary: {e}"),
+    })?;
+    if s.format != SUMMARY_FORMAT || s.version != SUMMARY_VERSION {
+        return Err(EvalError::Corrupt {
+            path: path.to_path_buf(),
+            line: 1,
+            message: format!(
+                "format {:?} version {} (expected {SUMMARY_FORMAT:?} version {SUMMARY_VERSION})",
+                s.format, s.version
+            ),
+        });
+    }
+    let episodes = path.with_file_name(EPISODES_FILE);
+    if episodes.exists() {
+        s.records = read_episodes(&episodes)?;
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_seeds() {
+        assert_eq!(
+            eval_seeds(0, 3, None).unwrap(),
+            1_000_000_000..1_000_000_003
+        );
+        assert_eq!(
+            eval_seeds(7, 2, None).unwrap(),
+            1_007_000_000..1_007_000_002
+        );
+        assert_eq!(eval_seeds(7, 2, Some(5)).unwrap(), 5..7);
+        assert!(eval_seeds(1000, 2, None).is_err());
+        assert!(eval_seeds(0, 1_000_001, None).is_err());
+        assert!(eval_seeds(0, 2, Some(u64::MAX)).is_err());
+    }
+
+    #[test]
+    fn chunk_seeds_differ() {
+        let s: std::collections::HashSet<u64> = (0..4)
+            .flat_map(|seed| (0..100).map(move |c| chunk_seed(seed, c)))
+            .collect();
+        assert_eq!(s.len(), 400);
+    }
+
+    fn record(i: usize) -> EpisodeRecord {
+        EpisodeRecord {
+            index: i,
+            seed: 10 + i as u64,
+            instruction: "go to the red ball".into(),
+            success: i.is_multiple_of(2),
+            outcome: if i.is_multiple_of(2) {
+                Outcome::Success
+            } else {
+                Outcome::Truncated
+            },
+            steps: 2,
+            ret: 0.5,
+            max_steps: 64,
+            skills: vec![SkillId(1), SkillId(i as u32 % 3)],
+            actions: vec![2, 0],
+        }
+    }
+
+    #[test]
+    fn episodes_roundtrip_and_corruption() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("episodes.jsonl");
+        let mut text = String::new();
+        for i in 0..3 {
+            text.push_str(&serde_json::to_string(&record(i)).unwrap());
+            text.push('\n');
+        }
+        std::fs::write(&p, &text).unwrap();
+        let back = read_episodes(&p).unwrap();
+        assert_eq!(back, (0..3).map(record).collect::<Vec<_>>());
+        assert!(text.contains("\"return\":0.5"), "{text}");
+
+        // Truncated in the middle of the last line.
+        std::fs::write(&p, &text[..text.len() - 20]).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("episodes.jsonl:3: incomplete last record"),
+            "{e}"
+        );
+        assert!(e.contains("truncated"), "{e}");
+        // A corrupt line in the middle.
+        let bad = text.replacen("\"seed\":11", "\"seed\":\"x\"", 1);
+        std::fs::write(&p, &bad).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("episodes.jsonl:2: not a valid episode record"),
+            "{e}"
+        );
+        // Inconsistent lengths.
+        let mut r = record(0);
+        r.steps = 5;
+        std::fs::write(&p, serde_json::to_string(&r).unwrap() + "\n").unwrap();
+        assert!(read_episodes(&p)
+            .unwrap_err()
+            .to_string()
+            .contains(":1: episode 0 has 5 steps"));
+        // Empty.
+        std::fs::write(&p, "").unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(e.contains(":1: the file holds no episode records"), "{e}");
+        // Missing.
+        let e = read_episodes(&dir.path().join("nope.jsonl")).unwrap_err();
+        assert!(matches!(e, EvalError::Io { .. }));
+    }
+
+    #[test]
+    fn stats_of_records() {
+        let recs: Vec<EpisodeRecord> = (0..3).map(record).collect();
+        let (cs, map) = skill_stats(&recs, 4, &StopWords::for_level("GoToSeq"));
+        assert_eq!(cs.counts, vec![1, 4, 1, 0]);
+        assert_eq!(cs.dead, vec![3]);
+        assert_eq!(map.words, vec!["ball", "red"]);
+        assert_eq!(map.count(1, "red"), 4);
+    }
+}

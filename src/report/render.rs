@@ -1,0 +1,452 @@
+//! Shared drawing machinery for the report figures: the embedded font, an RGB canvas that becomes
+//! PNG bytes, atomic file writes, text placement, the colour map, axis ticks and number formats.
+
+use super::ReportError;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::style::FontTransform;
+use std::io::Write;
+use std::path::Path;
+#[cfg(not(target_arch = "wasm32"))]
+use std::sync::OnceLock;
+
+/// DejaVu Sans (Bitstream Vera licence, `assets/fonts/LICENSE-DejaVu.txt`), embedded so that
+/// figures render the same on every machine without system fonts.
+#[cfg(not(target_arch = "wasm32"))]
+static FONT_REGULAR: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+#[cfg(not(target_arch = "wasm32"))]
+static FONT_BOLD: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-Bold.ttf");
+
+/// The family name the embedded font is registered under (plotters' own default family, so
+/// chart meshes that do not name a font use it too).
+pub(crate) const FAMILY: &str = "sans-serif";
+
+/// Registers the embedded fonts with plotters once per process.
+pub(crate) fn ensure_fonts() -> Result<(), ReportError> {
+    // plotters built for the web draws text through the browser and has no font registry: the
+    // web explorer does not draw PNG figures.
+    #[cfg(target_arch = "wasm32")]
+    return Err(ReportError::Draw(
+        "PNG figures are drawn by the desktop lcsd, not the web explorer".into(),
+    ));
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        static DONE: OnceLock<Result<(), String>> = OnceLock::new();
+        DONE.get_or_init(|| {
+            plotters::style::register_font(FAMILY, FontStyle::Normal, FONT_REGULAR)
+                .map_err(|_| "the embedded DejaVuSans.ttf could not be parsed".to_string())?;
+            plotters::style::register_font(FAMILY, FontStyle::Bold, FONT_BOLD)
+                .map_err(|_| "the embedded DejaVuSans-Bold.ttf could not be parsed".to_string())
+        })
+        .clone()
+        .map_err(ReportError::Draw)
+    }
+}
+
+pub(crate) fn draw_err<E: std::fmt::Display>(e: E) -> ReportError {
+    ReportError::Draw(e.to_string())
+}
+
+/// An RGB pixel buffer of a fixed size.
+pub(crate) struct Canvas {
+    pub w: u32,
+    pub h: u32,
+    pub buf: Vec<u8>,
+}
+
+pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+impl Canvas {
+    /// Guards against absurd sizes (a 10^6-word vocabulary) before allocating.
+    pub fn new(w: u32, h: u32) -> Result<Self, ReportError> {
+        const MAX_SIDE: u32 = 16_384;
+        if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
+            return Err(ReportError::Invalid(format!(
+                "the figure would be {w}x{h} pixels (at most {MAX_SIDE} a side): too many rows, columns or panels"
+            )));
+        }
+        Ok(Self {
+            w,
+            h,
+            buf: vec![255; w as usize * h as usize * 3],
+        })
+    }
+
+    /// Runs `f` on a white drawing area covering the canvas.
+    pub fn draw(
+        &mut self,
+        f: impl FnOnce(&Area<'_>) -> Result<(), ReportError>,
+    ) -> Result<(), ReportError> {
+        ensure_fonts()?;
+        let root = BitMapBackend::with_buffer(&mut self.buf, (self.w, self.h)).into_drawing_area();
+        f(&root)?;
+        root.present().map_err(draw_err)
+    }
+
+    /// Box-filters the canvas down by an integer factor (supersampling for smooth lines).
+    pub fn downsample(&self, k: u32) -> Canvas {
+        if k <= 1 {
+            return Canvas {
+                w: self.w,
+                h: self.h,
+                buf: self.buf.clone(),
+            };
+        }
+        let (w, h) = (self.w / k, self.h / k);
+        let mut buf = vec![0u8; w as usize * h as usize * 3];
+        let n = k * k;
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                for c in 0..3 {
+                    let mut s = 0u32;
+                    for dy in 0..k as usize {
+                        let row = (y * k as usize + dy) * self.w as usize;
+                        for dx in 0..k as usize {
+                            s += self.buf[(row + x * k as usize + dx) * 3 + c] as u32;
+                        }
+                    }
+                    buf[(y * w as usize + x) * 3 + c] = ((s + n / 2) / n) as u8;
+                }
+            }
+        }
+        Canvas { w, h, buf }
+    }
+
+    pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
+        let mut out = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut out, self.w, self.h);
+            enc.set_color(png::ColorType::Rgb);
+            enc.set_depth(png::BitDepth::Eight);
+            enc.set_compression(png::Compression::Balanced);
+            let mut wr = enc
+                .write_header()
+                .map_err(|e| ReportError::Encode(e.to_string()))?;
+            wr.write_image_data(&self.buf)
+                .map_err(|e| ReportError::Encode(e.to_string()))?;
+            wr.finish()
+                .map_err(|e| ReportError::Encode(e.to_string()))?;
+        }
+        Ok(out)
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, then a rename, so a
+/// reader never sees half a PNG and a failed write leaves an older file intact.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
+    let werr = |source: std::io::Error| ReportError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let name = path.file_name().ok_or_else(|| {
+        werr(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "the path names no file",
+        ))
+    })?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    // Unique per process and call, so concurrent writers never share a temporary file.
+    static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let seq = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(
+        ".{}.{}-{seq}.tmp",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let res = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = res {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(werr(e));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Text
+
+pub(crate) const INK: RGBColor = RGBColor(25, 25, 25);
+pub(crate) const GREY: RGBColor = RGBColor(110, 110, 110);
+pub(crate) const LIGHT: RGBColor = RGBColor(225, 225, 225);
+pub(crate) const DEAD_RED: RGBColor = RGBColor(200, 30, 30);
+
+/// Where the visual middle of a line of text sits below the top of plotters' layout box, as a
+/// fraction of the font size. plotters' ab_glyph backend puts the baseline at half the font
+/// size below the anchor, so lower-case text with ascenders is centred about 0.22 size down
+/// (DejaVu Sans metrics); placing text by its visual middle keeps labels centred on their ticks
+/// and cells.
+const MID: f64 = 0.22;
+
+#[derive(Clone, Copy, PartialEq)]
+pub(crate) enum Align {
+    Left,
+    Center,
+    Right,
+}
+
+pub(crate) fn font(size: f64, bold: bool) -> FontDesc<'static> {
+    FontDesc::new(
+        FontFamily::Name(FAMILY),
+        size,
+        if bold {
+            FontStyle::Bold
+        } else {
+            FontStyle::Normal
+        },
+    )
+}
+
+/// Width of `text` in pixels at `size` (ab_glyph advances; fonts must be registered).
+pub(crate) fn text_width(text: &str, size: f64, bold: bool) -> u32 {
+    let _ = ensure_fonts();
+    font(size, bold).box_size(text).map(|(w, _)| w).unwrap_or(0)
+}
+
+/// The widest of `texts`.
+pub(crate) fn max_width<'a>(
+    texts: impl IntoIterator<Item = &'a str>,
+    size: f64,
+    bold: bool,
+) -> u32 {
+    texts
+        .into_iter()
+        .map(|t| text_width(t, size, bold))
+        .max()
+        .unwrap_or(0)
+}
+
+/// Draws `text` with its visual middle on the horizontal line `y`; `x` is the left edge, middle or
+/// right edge as `align` says.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn text(
+    area: &Area<'_>,
+    s: &str,
+    (x, y): (i32, i32),
+    size: f64,
+    bold: bool,
+    color: RGBColor,
+    align: Align,
+) -> Result<(), ReportError> {
+    let h = match align {
+        Align::Left => HPos::Left,
+        Align::Center => HPos::Center,
+        Align::Right => HPos::Right,
+    };
+    let style = font(size, bold).color(&color).pos(Pos::new(h, VPos::Top));
+    let y = y - (MID * size).round() as i32;
+    area.draw_text(s, &style, (x, y)).map_err(draw_err)
+}
+
+/// Draws `text` rotated to read bottom-to-top with its visual middle on the vertical line `x`;
+/// `y` is where the text ends (its top) for `Align::Right`, its middle for `Align::Center`, its
+/// start (bottom) for `Align::Left`.
+pub(crate) fn text_up(
+    area: &Area<'_>,
+    s: &str,
+    (x, y): (i32, i32),
+    size: f64,
+    bold: bool,
+    color: RGBColor,
+    align: Align,
+) -> Result<(), ReportError> {
+    let h = match align {
+        Align::Left => HPos::Left,
+        Align::Center => HPos::Center,
+        Align::Right => HPos::Right,
+    };
+    let style = font(size, bold)
+        .transform(FontTransform::Rotate270)
+        .color(&color)
+        .pos(Pos::new(h, VPos::Top));
+    let x = x - (MID * size).round() as i32;
+    area.draw_text(s, &style, (x, y)).map_err(draw_err)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Colours
+
+/// Viridis (matplotlib's perceptually uniform, colour-blind-safe sequential map), sampled at 9
+/// evenly spaced points and interpolated linearly.
+const VIRIDIS: [(f64, f64, f64); 9] = [
+    (68.0, 1.0, 84.0),
+    (71.0, 44.0, 122.0),
+    (59.0, 81.0, 139.0),
+    (44.0, 113.0, 142.0),
+    (33.0, 144.0, 141.0),
+    (39.0, 173.0, 129.0),
+    (92.0, 200.0, 99.0),
+    (170.0, 220.0, 50.0),
+    (253.0, 231.0, 37.0),
+];
+
+/// The colour for `t` in [0, 1] (clamped).
+pub(crate) fn viridis(t: f64) -> RGBColor {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let f = t * (VIRIDIS.len() - 1) as f64;
+    let i = (f.floor() as usize).min(VIRIDIS.len() - 2);
+    let u = f - i as f64;
+    let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
+    let mix = |p: f64, q: f64| (p + (q - p) * u).round().clamp(0.0, 255.0) as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// Black or white, whichever reads better on `bg` (relative luminance).
+pub(crate) fn ink_on(bg: RGBColor) -> RGBColor {
+    let l = 0.2126 * bg.0 as f64 + 0.7152 * bg.1 as f64 + 0.0722 * bg.2 as f64;
+    if l > 140.0 {
+        INK
+    } else {
+        WHITE
+    }
+}
+
+/// A qualitative palette for overlaid runs (Tableau 10: distinct, print- and colour-blind-friendly).
+pub(crate) const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+// ---------------------------------------------------------------------------------------------
+// Ticks and numbers
+
+/// "Nice" tick values (1, 2, 2.5 or 5 times a power of ten) covering [lo, hi], about `n` of them;
+/// the first is <= lo and the last >= hi.
+pub(crate) fn nice_ticks(lo: f64, hi: f64, n: usize) -> (Vec<f64>, f64) {
+    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo, lo + 1.0) };
+    let raw = (hi - lo) / n.max(1) as f64;
+    let p = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * p)
+        .find(|s| *s >= raw * 0.999)
+        .unwrap_or(10.0 * p);
+    let start = (lo / step).floor() * step;
+    let mut v = Vec::new();
+    let mut k = 0;
+    loop {
+        let t = start + k as f64 * step;
+        // Snap away float noise (0.30000000000000004).
+        let t = (t / step).round() * step;
+        v.push(t);
+        if t >= hi - step * 1e-9 || k > 1000 {
+            break;
+        }
+        k += 1;
+    }
+    (v, step)
+}
+
+/// A tick label for `v` on an axis whose ticks are `step` apart.
+pub(crate) fn fmt_tick(v: f64, step: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if !(1e-3..1e6).contains(&a) {
+        return fmt_sci(v);
+    }
+    // As many decimals as the step needs (0.25 -> 2, 0.5 -> 1, 20 -> 0).
+    let decimals = (0..8)
+        .find(|d| {
+            let x = step * 10f64.powi(*d as i32);
+            (x - x.round()).abs() < 1e-6 * x.max(1.0)
+        })
+        .unwrap_or(8);
+    format!("{v:.decimals$}")
+}
+
+/// `2.5e-5` style, without a trailing `.0`.
+pub(crate) fn fmt_sci(v: f64) -> String {
+    let s = format!("{v:.1e}");
+    s.replace(".0e", "e")
+}
+
+/// A compact label for a value of any size (log-axis ticks, annotations).
+pub(crate) fn fmt_value(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        "0".into()
+    } else if !(1e-3..1e5).contains(&a) {
+        fmt_sci(v)
+    } else if a >= 100.0 {
+        format!("{v:.0}")
+    } else if a >= 10.0 {
+        trim(format!("{v:.1}"))
+    } else if a >= 1.0 {
+        trim(format!("{v:.2}"))
+    } else {
+        trim(format!("{v:.3}"))
+    }
+}
+
+fn trim(s: String) -> String {
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_cover_the_range() {
+        let (t, step) = nice_ticks(0.0, 87.0, 5);
+        assert_eq!(step, 20.0);
+        assert_eq!(t, vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0]);
+        let (t, step) = nice_ticks(0.0, 1.0, 5);
+        assert_eq!(step, 0.2);
+        assert_eq!(fmt_tick(t[2], step), "0.4");
+        let (t, _) = nice_ticks(3.0, 3.0, 4);
+        assert!(t[0] <= 3.0 && *t.last().unwrap() >= 4.0);
+    }
+
+    #[test]
+    fn number_formats() {
+        assert_eq!(fmt_tick(0.25, 0.25), "0.25");
+        assert_eq!(fmt_tick(1500.0, 500.0), "1500");
+        assert_eq!(fmt_tick(2e-5, 1e-5), "2e-5");
+        assert_eq!(fmt_value(0.5), "0.5");
+        assert_eq!(fmt_value(15.49), "15.5");
+        assert_eq!(fmt_value(3.0), "3");
+    }
+
+    #[test]
+    fn viridis_ends_and_contrast() {
+        assert_eq!(viridis(0.0), RGBColor(68, 1, 84));
+        assert_eq!(viridis(1.0), RGBColor(253, 231, 37));
+        assert_eq!(viridis(f64::NAN), viridis(0.0));
+        assert_eq!(ink_on(viridis(0.0)), WHITE);
+        assert_eq!(ink_on(viridis(1.0)), INK);
+    }
+
+    #[test]
+    fn downsample_averages() {
+        let mut c = Canvas::new(4, 2).unwrap();
+        c.buf.iter_mut().step_by(6).for_each(|b| *b = 0);
+        let d = c.downsample(2);
+        assert_eq!((d.w, d.h), (2, 1));
+    }
+}

@@ -1,0 +1,198 @@
+//! `lcsd explore` (the terminal explorer, or a headless command script) and `lcsd check` (a CI
+//! gate on a checkpoint's codebook, reconstruction, retrieval and success).
+
+use anyhow::{Context, Result};
+use clap::Args;
+use lcsd::session::{check, quote, Session};
+use std::io::{BufRead, IsTerminal, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct ExploreArgs {
+    /// Run the commands of FILE (`-` for standard input) without a UI, one per line (`#` starts a
+    /// comment line), printing each outcome; exits non-zero at the first failing command.
+    #[arg(long, value_name = "FILE")]
+    pub script: Option<String>,
+    /// With --script: print one JSON object per command instead of text.
+    #[arg(long, requires = "script")]
+    pub json: bool,
+    /// Load this checkpoint first (a run folder or its ckpt/).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Load this dataset first.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+}
+
+/// The commands that pre-load what the options name.
+pub fn preload_lines(checkpoint: Option<&PathBuf>, data: Option<&PathBuf>) -> Vec<String> {
+    let mut lines = Vec::new();
+    if let Some(c) = checkpoint {
+        lines.push(format!("load checkpoint {}", quote(&c.to_string_lossy())));
+    }
+    if let Some(d) = data {
+        lines.push(format!("load data {}", quote(&d.to_string_lossy())));
+    }
+    lines
+}
+
+pub fn explore(a: ExploreArgs) -> Result<ExitCode> {
+    let pre = preload_lines(a.checkpoint.as_ref(), a.data.as_ref());
+    match &a.script {
+        Some(script) => run_script(script, &pre, a.json),
+        None => {
+            if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
+                eprintln!("lcsd explore: no terminal for the explorer UI.");
+                eprintln!("{}", headless_hint());
+                return Ok(ExitCode::from(2));
+            }
+            open_tui(pre)
+        }
+    }
+}
+
+#[cfg(feature = "tui")]
+pub fn open_tui(pre: Vec<String>) -> Result<ExitCode> {
+    crate::tui::run(pre)
+}
+
+#[cfg(not(feature = "tui"))]
+pub fn open_tui(_pre: Vec<String>) -> Result<ExitCode> {
+    anyhow::bail!(
+        "this lcsd was built without the terminal UI (feature `tui`); {}",
+        headless_hint()
+    )
+}
+
+/// How to use the explorer without a terminal.
+pub fn headless_hint() -> String {
+    [
+        "Without a terminal, run the explorer's commands from a script:",
+        "  lcsd explore --script FILE [--json] [--checkpoint C] [--data D]   (FILE `-` reads stdin)",
+        "  e.g.  printf 'load checkpoint C\\nload data D\\nrun\\ncodebook\\nrecon\\n' | lcsd explore --script - --json",
+        "or gate a checkpoint in CI:",
+        "  lcsd check --checkpoint C [--data D] [--level L --episodes N] [--min-codes-used N] [--min-perplexity X] [--max-recon-mse X] [--min-retrieval-top1 X] [--min-success X]",
+        "`lcsd explore --script - <<< help` lists the commands.",
+    ]
+    .join("\n")
+}
+
+fn run_script(script: &str, pre: &[String], json: bool) -> Result<ExitCode> {
+    let lines: Vec<String> = if script == "-" {
+        std::io::stdin()
+            .lock()
+            .lines()
+            .collect::<std::io::Result<_>>()
+            .context("reading the script from standard input")?
+    } else {
+        std::fs::read_to_string(script)
+            .with_context(|| format!("reading the script {script}"))?
+            .lines()
+            .map(str::to_string)
+            .collect()
+    };
+    let mut session = Session::new();
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let all = pre
+        .iter()
+        .map(|l| (0usize, l.as_str()))
+        .chain(lines.iter().enumerate().map(|(i, l)| (i + 1, l.as_str())));
+    for (lineno, line) in all {
+        if lcsd::session::is_comment(line) {
+            continue;
+        }
+        let o = session.apply_line(line);
+        if json {
+            writeln!(out, "{}", o.to_json())?;
+        } else if o.is_ok() {
+            writeln!(out, "> {}", o.command)?;
+            for l in &o.lines {
+                writeln!(out, "{l}")?;
+            }
+        } else {
+            writeln!(out, "> {}", o.command)?;
+        }
+        out.flush()?;
+        if !o.is_ok() {
+            let at = if lineno == 0 {
+                "option".to_string()
+            } else {
+                format!("{script}:{lineno}")
+            };
+            eprintln!("error: {at}: {}", o.lines.join("; "));
+            return Ok(ExitCode::from(1));
+        }
+        if session.quit_requested() {
+            break;
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct CheckArgs {
+    /// The checkpoint to check (a run folder or its ckpt/).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// A dataset for the codebook, reconstruction and retrieval checks (default: the rollouts'
+    /// skills for the codebook; reconstruction and retrieval are then skipped).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Level of the success rollouts (default: the checkpoint's training level).
+    #[arg(long)]
+    pub level: Option<String>,
+    /// Rollouts for the success check (on level seeds outside the training seeds).
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// First level seed of the rollouts.
+    #[arg(long, default_value_t = lcsd::data::DEFAULT_EVAL_SEED_START)]
+    pub first_seed: u64,
+    /// Fail unless at least N codes are used.
+    #[arg(long, value_name = "N")]
+    pub min_codes_used: Option<usize>,
+    /// Fail unless the code perplexity exp(H(z)) is at least X.
+    #[arg(long, value_name = "X")]
+    pub min_perplexity: Option<f64>,
+    /// Fail if the reconstruction MSE to the instruction embeddings exceeds X.
+    #[arg(long, value_name = "X")]
+    pub max_recon_mse: Option<f64>,
+    /// Fail unless the top-1 retrieval accuracy of reconstructions is at least X (0..1).
+    #[arg(long, value_name = "X")]
+    pub min_retrieval_top1: Option<f64>,
+    /// Fail unless the success rate of the rollouts is at least X (0..1).
+    #[arg(long, value_name = "X")]
+    pub min_success: Option<f64>,
+    /// Print one JSON object instead of text lines.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn check(a: CheckArgs) -> Result<ExitCode> {
+    let opts = check::CheckOptions {
+        checkpoint: a.checkpoint,
+        data: a.data,
+        level: a.level,
+        episodes: a.episodes,
+        first_seed: a.first_seed,
+        min_codes_used: a.min_codes_used,
+        min_perplexity: a.min_perplexity,
+        max_recon_mse: a.max_recon_mse,
+        min_retrieval_top1: a.min_retrieval_top1,
+        min_success: a.min_success,
+    };
+    let report = check::run(&opts).map_err(|e| anyhow::anyhow!(e))?;
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        for line in report.lines() {
+            println!("{line}");
+        }
+    }
+    Ok(if report.passed() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

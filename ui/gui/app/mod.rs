@@ -1,0 +1,837 @@
+//! The explorer's egui app, shared by the desktop window (`lcsd gui`, eframe + glow) and the web
+//! page (`ui/web`, the same code built for wasm32). It depends on `egui`, `egui_plot` and the
+//! session core only, so it is tested without a display (egui_kittest, `ui/gui/tests.rs`).
+//!
+//! Like the terminal UI, it keeps state, input and drawing apart: every button, slider, click and
+//! typed line becomes a command line of the session's one command language, submitted to a
+//! [`Backend`] that owns the session; what is drawn is the latest [`SessionView`] it sent back.
+//! A command typed into the GUI's command line does exactly what it does in a script.
+
+pub mod backend;
+pub mod grid;
+mod panels;
+
+pub use backend::{Answer, Backend, Event, Query};
+
+use egui::{Align, Color32, Key, Layout, RichText, Ui};
+use lcsd::env::babyai::Level;
+use lcsd::eval::MapNorm;
+use lcsd::session::{
+    complete, help_text, CodeUsage, Command, FrameView, Outcome, Progress, RolloutStatus,
+    SessionView, WorkerEvent,
+};
+
+/// Accent colours (shared with the panels).
+pub(crate) const ACCENT: Color32 = Color32::from_rgb(95, 175, 255);
+pub(crate) const OK: Color32 = Color32::from_rgb(110, 210, 110);
+pub(crate) const WARN: Color32 = Color32::from_rgb(240, 190, 60);
+pub(crate) const BAD: Color32 = Color32::from_rgb(240, 90, 90);
+pub(crate) const DIM: Color32 = Color32::from_rgb(150, 150, 160);
+
+/// A colour per skill code: the TUI's palette (matplotlib's tab20), repeated beyond 20 codes.
+pub fn skill_color(k: u32) -> Color32 {
+    const P: [(u8, u8, u8); 20] = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+        (174, 199, 232),
+        (255, 187, 120),
+        (152, 223, 138),
+        (255, 152, 150),
+        (197, 176, 213),
+        (196, 156, 148),
+        (247, 182, 210),
+        (199, 199, 199),
+        (219, 219, 141),
+        (158, 218, 229),
+    ];
+    let (r, g, b) = P[k as usize % P.len()];
+    Color32::from_rgb(r, g, b)
+}
+
+/// Labels of the buttons that issue the frequent commands: (label, command line, key).
+pub const BUTTONS: &[(&str, &str, &str)] = &[
+    ("Reset", "reset", "x"),
+    ("Step", "step", "s"),
+    ("Step 10", "step 10", "S"),
+    ("Run", "run", "r"),
+    ("Prev episode", "episode prev", "p"),
+    ("Next episode", "episode next", "n"),
+];
+
+/// The explorer's UI state: the latest session view, what is running, the text being typed and
+/// what is selected. Nothing here is session state; that lives in the backend.
+pub struct LcsdApp {
+    backend: Box<dyn Backend>,
+    /// The state to draw (after the last finished command).
+    pub view: SessionView,
+    /// Every finished command's outcome, in order.
+    pub outcomes: Vec<Outcome>,
+    /// The command running now, when it started (egui time), its progress and latest grid.
+    pub running: Option<String>,
+    started: f64,
+    pub progress: Option<Progress>,
+    live_frame: Option<FrameView>,
+    /// The command line.
+    pub command: String,
+    history: Vec<String>,
+    history_pos: Option<usize>,
+    completions: Vec<String>,
+    /// The instruction box, and whether it holds an edit not yet applied.
+    pub instruction: String,
+    instruction_edited: bool,
+    /// The seed box.
+    seed: u64,
+    /// The code clicked in the codebook chart or list, and where the dataset uses it.
+    pub selected_code: Option<u32>,
+    pub code_usage: Option<Result<CodeUsage, String>>,
+    heat_norm: MapNorm,
+    export_path: String,
+    /// Scrubber positions waiting to be sent (coalesced while the session is busy).
+    frame_target: Option<usize>,
+    episode_target: Option<usize>,
+    /// Screen rectangles of the codebook bars (code, rect), from the last frame.
+    pub bar_rects: Vec<(u32, egui::Rect)>,
+    /// The heatmap's first cell's top-left corner and a cell's size, from the last frame.
+    pub heat_cells: Option<(egui::Pos2, egui::Vec2)>,
+    show_help: bool,
+    /// A note shown in the header (e.g. the web page's loading state).
+    pub banner: Option<String>,
+    styled: bool,
+    quit: bool,
+}
+
+impl LcsdApp {
+    /// An app drawing the session that `backend` owns.
+    pub fn new(mut backend: Box<dyn Backend>) -> LcsdApp {
+        let mut view = None;
+        for e in backend.poll() {
+            if let Event::Session(WorkerEvent::Ready(v)) = e {
+                view = Some(*v);
+            }
+        }
+        let view = view.unwrap_or_else(|| lcsd::session::Session::new().view());
+        LcsdApp {
+            backend,
+            seed: view.seed,
+            instruction: view.instruction.clone().unwrap_or_default(),
+            view,
+            outcomes: Vec::new(),
+            running: None,
+            started: 0.0,
+            progress: None,
+            live_frame: None,
+            command: String::new(),
+            history: Vec::new(),
+            history_pos: None,
+            completions: Vec::new(),
+            instruction_edited: false,
+            selected_code: None,
+            code_usage: None,
+            heat_norm: MapNorm::PerCode,
+            export_path: "heatmap.png".into(),
+            frame_target: None,
+            episode_target: None,
+            bar_rects: Vec::new(),
+            heat_cells: None,
+            show_help: false,
+            banner: None,
+            styled: false,
+            quit: false,
+        }
+    }
+
+    /// Queues a command line on the session.
+    pub fn submit(&mut self, line: &str) {
+        let line = line.trim();
+        if !line.is_empty() {
+            self.backend.submit(line.to_string());
+        }
+    }
+
+    /// Whether commands or questions are queued or running.
+    pub fn busy(&self) -> bool {
+        self.backend.pending() > 0 || self.frame_target.is_some() || self.episode_target.is_some()
+    }
+
+    /// Whether `quit` was applied.
+    #[cfg(test)]
+    pub fn quit_requested(&self) -> bool {
+        self.quit
+    }
+
+    /// Handles what the backend reported, then sends a waiting scrubber position.
+    pub fn pump(&mut self, now: f64) {
+        for e in self.backend.poll() {
+            self.on_event(e, now);
+        }
+        if self.backend.pending() == 0 {
+            if let Some(k) = self.episode_target.take() {
+                self.submit(&format!("episode {k}"));
+            } else if let Some(f) = self.frame_target.take() {
+                self.submit(&format!("frame {f}"));
+            }
+        }
+    }
+
+    fn on_event(&mut self, e: Event, now: f64) {
+        match e {
+            Event::Session(WorkerEvent::Ready(v)) => self.view = *v,
+            Event::Session(WorkerEvent::Started { line }) => {
+                self.running = Some(line);
+                self.started = now;
+                self.progress = None;
+                self.live_frame = None;
+            }
+            Event::Session(WorkerEvent::Progress(p)) => {
+                if let Some(f) = &p.frame {
+                    self.live_frame = Some(f.clone());
+                }
+                self.progress = Some(p);
+            }
+            Event::Session(WorkerEvent::Finished { outcome, view, .. }) => {
+                self.view = *view;
+                self.running = None;
+                self.progress = None;
+                self.live_frame = None;
+                if !self.instruction_edited {
+                    self.instruction = self.view.instruction.clone().unwrap_or_default();
+                }
+                self.seed = self.view.seed;
+                if outcome.is_ok() && outcome.command.starts_with("load ") {
+                    self.selected_code = None;
+                    self.code_usage = None;
+                }
+                if self.view.quit {
+                    self.quit = true;
+                }
+                self.outcomes.push(outcome);
+            }
+            Event::Answer(Answer::CodeUsage(r)) => {
+                if let Ok(u) = &r {
+                    if Some(u.code) != self.selected_code {
+                        return;
+                    }
+                }
+                self.running = None;
+                self.progress = None;
+                self.code_usage = Some(r);
+            }
+        }
+    }
+
+    /// Selects a code: lists the instructions and dataset steps that use it (asked of the
+    /// session when a dataset is loaded).
+    pub fn select_code(&mut self, code: u32) {
+        if self.selected_code == Some(code) && self.code_usage.is_some() {
+            return;
+        }
+        self.selected_code = Some(code);
+        self.code_usage = None;
+        if self.view.data.is_some() {
+            self.backend.ask(Query::CodeUsage(code));
+        }
+    }
+
+    fn submit_instruction(&mut self) {
+        let t = self.instruction.trim().to_string();
+        let cmd = Command::Instr((!t.is_empty()).then_some(t));
+        self.instruction_edited = false;
+        self.submit(&cmd.to_string());
+    }
+
+    fn submit_command_line(&mut self) {
+        let line = std::mem::take(&mut self.command);
+        let t = line.trim();
+        if t.is_empty() {
+            return;
+        }
+        if self.history.last().map(String::as_str) != Some(t) {
+            self.history.push(t.to_string());
+        }
+        self.history_pos = None;
+        self.completions.clear();
+        self.submit(t);
+    }
+
+    fn history_move(&mut self, d: i64) {
+        if self.history.is_empty() {
+            return;
+        }
+        let n = self.history.len() as i64;
+        let pos = match self.history_pos {
+            None if d < 0 => n - 1,
+            None => return,
+            Some(p) => p as i64 + d,
+        };
+        if pos >= n {
+            self.history_pos = None;
+            self.command.clear();
+        } else {
+            let p = pos.max(0) as usize;
+            self.history_pos = Some(p);
+            self.command = self.history[p].clone();
+        }
+    }
+
+    /// Draws the whole app into `ui` (the window's root), handling events first.
+    pub fn ui(&mut self, ui: &mut Ui) {
+        if !self.styled {
+            // The colours are chosen for a dark background, whatever the system prefers, so
+            // that the desktop window and the web page look the same.
+            ui.ctx().set_theme(egui::Theme::Dark);
+            self.styled = true;
+        }
+        let now = ui.input(|i| i.time);
+        self.pump(now);
+        if self.busy() || self.running.is_some() {
+            // Keep the spinner and live frames moving; inline backends run one job per frame.
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(40));
+        }
+        self.shortcuts(ui);
+
+        egui::Panel::top("header").show(ui, |ui| self.header(ui, now));
+        egui::Panel::left("world")
+            .resizable(true)
+            .default_size(430.0)
+            .min_size(300.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical()
+                    .id_salt("world-scroll")
+                    .auto_shrink([false, false])
+                    .show(ui, |ui| self.world(ui));
+            });
+        // After the left panel, so that the world panel has the window's whole height.
+        egui::Panel::bottom("console")
+            .resizable(true)
+            .default_size(200.0)
+            .min_size(110.0)
+            .show(ui, |ui| self.console(ui));
+        egui::CentralPanel::default().show(ui, |ui| {
+            ui.columns(2, |cols| {
+                egui::ScrollArea::vertical()
+                    .id_salt("analysis-left")
+                    .auto_shrink([false, false])
+                    .show(&mut cols[0], |ui| {
+                        panels::codebook(self, ui);
+                        ui.add_space(8.0);
+                        panels::code_details(self, ui);
+                    });
+                egui::ScrollArea::vertical()
+                    .id_salt("analysis-right")
+                    .auto_shrink([false, false])
+                    .show(&mut cols[1], |ui| {
+                        panels::timeline(self, ui);
+                        ui.add_space(8.0);
+                        panels::recon(self, ui);
+                        ui.add_space(8.0);
+                        panels::heatmap(self, ui);
+                    });
+            });
+        });
+
+        if self.show_help {
+            let mut open = true;
+            egui::Window::new("Commands")
+                .open(&mut open)
+                .default_width(560.0)
+                .show(ui.ctx(), |ui| {
+                    egui::ScrollArea::vertical().max_height(520.0).show(ui, |ui| {
+                        for l in help_text(None) {
+                            ui.label(RichText::new(l).monospace());
+                        }
+                        ui.separator();
+                        ui.label("Keys (outside text boxes): s step, S step 10, r run, x reset, n / p next / previous episode, Left / Right frames, Home / End first / last frame, Esc cancel.");
+                    });
+                });
+            self.show_help = open;
+        }
+        if self.quit {
+            ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+    }
+
+    /// The TUI's keys, when no text box has the keyboard.
+    fn shortcuts(&mut self, ui: &Ui) {
+        if ui.ctx().egui_wants_keyboard_input() {
+            return;
+        }
+        let keys: Vec<(Key, bool)> = ui.input(|i| {
+            [
+                Key::S,
+                Key::R,
+                Key::X,
+                Key::N,
+                Key::P,
+                Key::ArrowLeft,
+                Key::ArrowRight,
+                Key::Home,
+                Key::End,
+                Key::Escape,
+            ]
+            .into_iter()
+            .filter(|k| i.key_pressed(*k))
+            .map(|k| (k, i.modifiers.shift))
+            .collect()
+        });
+        for (k, shift) in keys {
+            let line = match (k, shift) {
+                (Key::S, false) => "step",
+                (Key::S, true) => "step 10",
+                (Key::R, _) => "run",
+                (Key::X, _) => "reset",
+                (Key::N, _) => "episode next",
+                (Key::P, _) => "episode prev",
+                (Key::ArrowLeft, _) => "frame -1",
+                (Key::ArrowRight, _) => "frame +1",
+                (Key::Home, _) => "frame first",
+                (Key::End, _) => "frame last",
+                _ => {
+                    self.backend.cancel();
+                    continue;
+                }
+            };
+            self.submit(line);
+        }
+    }
+
+    fn header(&mut self, ui: &mut Ui, now: f64) {
+        ui.horizontal_wrapped(|ui| {
+            ui.heading(RichText::new("lcsd explorer").color(ACCENT).strong());
+            ui.separator();
+            match &self.view.checkpoint {
+                Some(c) => {
+                    ui.label(RichText::new(format!("{} checkpoint", c.method)).strong())
+                        .on_hover_text(format!(
+                            "{}\niteration {}, {} codes, text encoder {}, trained on {}, observations {}",
+                            c.path, c.iteration, c.num_codes, c.encoder, c.trained_on, c.obs
+                        ));
+                    ui.label(RichText::new(short_path(&c.path)).color(DIM));
+                }
+                None => {
+                    ui.label(RichText::new("no checkpoint").color(WARN));
+                }
+            }
+            ui.separator();
+            match &self.view.data {
+                Some(d) => {
+                    ui.label(RichText::new(format!("data: {} episodes", d.episodes)).strong())
+                        .on_hover_text(format!(
+                            "{}\n{}, {} steps, {} distinct instructions",
+                            d.path, d.level, d.steps, d.instructions
+                        ));
+                    ui.label(RichText::new(short_path(&d.path)).color(DIM));
+                }
+                None => {
+                    ui.label(RichText::new("no dataset").color(WARN));
+                }
+            }
+            ui.separator();
+            ui.label(format!("sampler {}", self.view.sampler));
+            if let Some(b) = &self.banner {
+                ui.separator();
+                ui.label(RichText::new(b).color(WARN));
+            }
+            ui.with_layout(Layout::right_to_left(Align::Center), |ui| {
+                if ui.button("Help").on_hover_text("every command").clicked() {
+                    self.show_help = !self.show_help;
+                }
+                if let Some(line) = &self.running {
+                    if ui.button("Cancel").on_hover_text("stop the running command (Esc)").clicked() {
+                        self.backend.cancel();
+                    }
+                    let p = self.progress.as_ref();
+                    let text = match p {
+                        Some(p) if p.total > 0 => {
+                            format!("{}: {} / {}", p.task, p.done, p.total)
+                        }
+                        Some(p) => p.task.clone(),
+                        None => format!("{line} ({:.1} s)", (now - self.started).max(0.0)),
+                    };
+                    ui.add(
+                        egui::ProgressBar::new(p.map_or(0.0, |p| p.fraction() as f32))
+                            .desired_width(260.0)
+                            .animate(true)
+                            .text(text),
+                    );
+                    let note = if self.backend.is_inline() {
+                        " (the page waits for it)"
+                    } else {
+                        ""
+                    };
+                    ui.label(RichText::new(format!("running {line}{note}")).color(WARN));
+                } else if self.backend.pending() > 0 {
+                    ui.spinner();
+                }
+            });
+        });
+    }
+
+    /// The grid, its scrubber, the mission and instruction, the frequent commands.
+    fn world(&mut self, ui: &mut Ui) {
+        let focus_episode = self.view.focus == lcsd::session::Focus::Episode;
+        ui.horizontal(|ui| {
+            ui.label(
+                RichText::new(if focus_episode {
+                    "Dataset episode"
+                } else {
+                    "Rollout"
+                })
+                .strong(),
+            );
+            if focus_episode {
+                if let Some(e) = &self.view.episode {
+                    ui.label(
+                        RichText::new(format!("{} of {}, seed {}", e.index, e.of, e.seed))
+                            .color(DIM),
+                    );
+                }
+            } else {
+                ui.label(
+                    RichText::new(format!("{} seed {}", self.view.level, self.view.seed))
+                        .color(DIM),
+                );
+            }
+        });
+        let frame = self
+            .live_frame
+            .as_ref()
+            .or(self.view.frame.as_ref())
+            .cloned();
+        match &frame {
+            Some(f) => {
+                // Leave room below the grid for the controls in the window's height.
+                let side = (ui.ctx().content_rect().height() - 470.0).clamp(220.0, 460.0);
+                grid::show(ui, f, side);
+            }
+            None => {
+                ui.label("(no grid: the dataset's level cannot be generated here)");
+            }
+        }
+        // The frame scrubber.
+        let count = self.view.frame_count.max(1);
+        ui.horizontal(|ui| {
+            for (label, line, tip) in [
+                ("|<", "frame first", "first frame (Home)"),
+                ("<", "frame -1", "previous frame (Left)"),
+                (">", "frame +1", "next frame (Right)"),
+                (">|", "frame last", "latest frame (End)"),
+            ] {
+                if ui.button(label).on_hover_text(tip).clicked() {
+                    self.submit(line);
+                }
+            }
+            let mut f = self.frame_target.unwrap_or(self.view.frame_index);
+            let r = ui.add(
+                egui::Slider::new(&mut f, 0..=count - 1)
+                    .text("frame")
+                    .clamping(egui::SliderClamping::Always),
+            );
+            if r.changed() && f != self.view.frame_index {
+                self.frame_target = Some(f);
+            }
+        });
+        // The frequent commands.
+        ui.horizontal_wrapped(|ui| {
+            for (label, line, key) in BUTTONS {
+                if ui
+                    .button(*label)
+                    .on_hover_text(format!("{line} (key {key})"))
+                    .clicked()
+                {
+                    self.submit(line);
+                }
+            }
+        });
+        let mut status = format!(
+            "frame {} of {}",
+            self.view.frame_index,
+            count.saturating_sub(1)
+        );
+        if let Some(a) = &self.view.frame_action {
+            status.push_str(&format!(" · next action {a}"));
+        }
+        if let Some(k) = self.view.frame_skill {
+            status.push_str(&format!(" · skill z{k}"));
+        }
+        ui.horizontal(|ui| {
+            ui.label(RichText::new(status).color(DIM));
+            if let Some(f) = &frame {
+                if let Some(c) = &f.carrying {
+                    ui.label(RichText::new("carrying").color(DIM));
+                    grid::show_object(ui, c, 16.0);
+                    ui.label(RichText::new(grid::describe(c)).color(DIM));
+                }
+            }
+        });
+        ui.horizontal(|ui| {
+            let status = self.view.rollout_status;
+            let (text, color) = match status {
+                RolloutStatus::Running => (
+                    format!(
+                        "running · step {} of at most {}",
+                        self.view.rollout_steps.len(),
+                        self.view.max_steps
+                    ),
+                    DIM,
+                ),
+                RolloutStatus::Success => (
+                    format!(
+                        "SUCCESS after {} steps · reward {:.3}",
+                        self.view.rollout_steps.len(),
+                        self.view.rollout_reward
+                    ),
+                    OK,
+                ),
+                RolloutStatus::Failure => (
+                    format!("FAILURE after {} steps", self.view.rollout_steps.len()),
+                    BAD,
+                ),
+                RolloutStatus::Truncated => (
+                    format!("TRUNCATED at the step limit {}", self.view.max_steps),
+                    WARN,
+                ),
+            };
+            ui.label(RichText::new("rollout").strong());
+            ui.label(RichText::new(text).color(color));
+        });
+        if focus_episode || self.view.episode.is_some() {
+            ui.horizontal(|ui| {
+                let mut rollout = !focus_episode;
+                if ui
+                    .selectable_value(&mut rollout, true, "show rollout")
+                    .clicked()
+                    && focus_episode
+                {
+                    self.submit("show rollout");
+                }
+                if ui
+                    .selectable_value(&mut rollout, false, "show episode")
+                    .clicked()
+                    && !focus_episode
+                {
+                    self.submit("show episode");
+                }
+            });
+        }
+        ui.separator();
+
+        // Mission and instruction.
+        ui.label(RichText::new("Mission").strong())
+            .on_hover_text("the level's own mission: success is judged on it");
+        ui.label(RichText::new(&self.view.mission).color(ACCENT));
+        let label = ui
+            .label(RichText::new("Instruction").strong())
+            .on_hover_text("what the policy is conditioned on (empty: the mission)");
+        let mut submit = false;
+        ui.horizontal(|ui| {
+            let r = ui
+                .add(
+                    egui::TextEdit::singleline(&mut self.instruction)
+                        .id_salt("instruction")
+                        .hint_text("type an instruction (empty: the mission)")
+                        .desired_width(ui.available_width() - 60.0),
+                )
+                .labelled_by(label.id);
+            if r.changed() {
+                self.instruction_edited = true;
+            }
+            if r.lost_focus() && ui.input(|i| i.key_pressed(Key::Enter)) {
+                submit = true;
+            }
+            if ui
+                .button("Use")
+                .on_hover_text("instr \"TEXT\": condition on it and reset")
+                .clicked()
+            {
+                submit = true;
+            }
+        });
+        if submit {
+            self.submit_instruction();
+        }
+        match &self.view.instruction {
+            Some(t) => ui.label(RichText::new(format!("conditioned on: {t}")).color(DIM)),
+            None => ui.label(RichText::new("conditioned on the mission").color(DIM)),
+        };
+        ui.separator();
+
+        ui.horizontal_wrapped(|ui| {
+            let current = self.view.level.clone();
+            egui::ComboBox::from_label("level")
+                .selected_text(current.as_str())
+                .width(150.0)
+                .show_ui(ui, |ui| {
+                    for l in Level::ALL {
+                        let name = l.short_name();
+                        if ui.selectable_label(name == current, name).clicked() && name != current {
+                            self.submit(&format!("level {name}"));
+                        }
+                    }
+                });
+            let seed_label = ui.label("seed");
+            let r = ui
+                .add(egui::DragValue::new(&mut self.seed).range(0..=u32::MAX as u64))
+                .labelled_by(seed_label.id);
+            if (r.drag_stopped() || (r.changed() && !r.dragged())) && self.seed != self.view.seed {
+                self.submit(&format!("seed {}", self.seed));
+            }
+            egui::ComboBox::from_label("sampler")
+                .selected_text(self.view.sampler.as_str())
+                .show_ui(ui, |ui| {
+                    for (label, line) in [
+                        ("checkpoint default", "sampler default"),
+                        ("DDIM 5", "sampler ddim 5"),
+                        ("DDIM 10", "sampler ddim 10"),
+                        ("DDIM 25", "sampler ddim 25"),
+                        ("DDPM", "sampler ddpm"),
+                    ] {
+                        if ui.selectable_label(false, label).clicked() {
+                            self.submit(line);
+                        }
+                    }
+                });
+        });
+        // The dataset episode scrubber.
+        if let Some(d) = &self.view.data {
+            let n = d.episodes.max(1);
+            ui.horizontal(|ui| {
+                let shown = self.view.episode.as_ref().map_or(0, |e| e.index);
+                let mut k = self.episode_target.unwrap_or(shown);
+                let r = ui.add(
+                    egui::Slider::new(&mut k, 0..=n - 1)
+                        .text("dataset episode")
+                        .clamping(egui::SliderClamping::Always),
+                );
+                if r.changed() && (self.view.episode.is_none() || k != shown) {
+                    self.episode_target = Some(k);
+                }
+            });
+            if let Some(e) = &self.view.episode {
+                ui.label(
+                    RichText::new(format!(
+                        "episode {}: {} ({} steps, {})",
+                        e.index,
+                        e.instruction,
+                        e.actions.len(),
+                        if e.success {
+                            "success"
+                        } else {
+                            "not successful"
+                        }
+                    ))
+                    .color(DIM),
+                );
+            }
+        }
+    }
+
+    /// The log and the command line.
+    fn console(&mut self, ui: &mut Ui) {
+        ui.add_space(4.0);
+        let label = ui.label(RichText::new("Command").strong());
+        let mut submit = false;
+        let mut tab = false;
+        ui.horizontal(|ui| {
+            let r = ui
+                .add(
+                    egui::TextEdit::singleline(&mut self.command)
+                        .id_salt("command-line")
+                        .font(egui::TextStyle::Monospace)
+                        .lock_focus(true)
+                        .hint_text("any command: load, level, seed, instr, step, run, codebook, map, export … (help)")
+                        .desired_width(ui.available_width() - 70.0),
+                )
+                .labelled_by(label.id);
+            if r.changed() {
+                self.completions.clear();
+            }
+            if r.has_focus() {
+                let (up, down, t) = ui.input(|i| {
+                    (
+                        i.key_pressed(Key::ArrowUp),
+                        i.key_pressed(Key::ArrowDown),
+                        i.key_pressed(Key::Tab),
+                    )
+                });
+                if up {
+                    self.history_move(-1);
+                }
+                if down {
+                    self.history_move(1);
+                }
+                tab = t;
+            }
+            if r.lost_focus() && ui.input(|i| i.key_pressed(Key::Enter)) {
+                submit = true;
+                r.request_focus();
+            }
+            if ui.button("Run it").clicked() {
+                submit = true;
+            }
+        });
+        if tab {
+            self.completions = complete(&self.command);
+            if self.completions.len() == 1 {
+                self.command = self.completions[0].clone();
+                if !self.command.ends_with('/') {
+                    self.command.push(' ');
+                }
+                self.completions.clear();
+            }
+        }
+        if !self.completions.is_empty() {
+            ui.horizontal_wrapped(|ui| {
+                ui.label(RichText::new("completions:").color(DIM));
+                let mut pick = None;
+                for c in self.completions.iter().take(24) {
+                    if ui.small_button(c.as_str()).clicked() {
+                        pick = Some(c.clone());
+                    }
+                }
+                if let Some(c) = pick {
+                    self.command = c;
+                    self.completions.clear();
+                }
+            });
+        }
+        if submit {
+            self.submit_command_line();
+        }
+        ui.separator();
+        egui::ScrollArea::vertical()
+            .id_salt("log")
+            .auto_shrink([false, false])
+            .stick_to_bottom(true)
+            .show(ui, |ui| {
+                for e in &self.view.log {
+                    let head = if e.ok { ACCENT } else { BAD };
+                    ui.label(RichText::new(format!("> {}", e.command)).monospace().color(head));
+                    for l in &e.lines {
+                        let c = if e.ok { Color32::from_gray(210) } else { BAD };
+                        ui.label(RichText::new(format!("  {l}")).monospace().color(c));
+                    }
+                }
+                if self.view.log.is_empty() {
+                    ui.label(
+                        RichText::new("The log of every command shows here. Try: step, run, codebook, map, recon, help.")
+                            .color(DIM),
+                    );
+                }
+            });
+    }
+}
+
+/// The last two components of a path, for the header.
+fn short_path(p: &str) -> String {
+    let parts: Vec<&str> = p.trim_end_matches('/').rsplit('/').take(2).collect();
+    parts.into_iter().rev().collect::<Vec<_>>().join("/")
+}

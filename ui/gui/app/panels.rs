@@ -1,0 +1,658 @@
+//! The analysis panels: codebook usage (an egui_plot bar chart), the clicked code's instructions
+//! and dataset steps, the skill timeline, the reconstruction and the skill-word heatmap. They
+//! read the session's view and turn clicks into command lines; none of them changes the session.
+
+use super::{skill_color, LcsdApp, ACCENT, BAD, DIM, OK, WARN};
+use egui::{pos2, vec2, Align2, Color32, CornerRadius, FontId, Rect, RichText, Sense, Stroke, Ui};
+use egui_plot::{Bar, BarChart, MarkerShape, Plot, PlotPoint, Points};
+use lcsd::eval::MapNorm;
+use lcsd::session::{skill_runs, Focus};
+
+fn section(ui: &mut Ui, title: &str, add: impl FnOnce(&mut Ui)) {
+    egui::Frame::group(ui.style())
+        .inner_margin(egui::Margin::same(8))
+        .show(ui, |ui| {
+            ui.set_width(ui.available_width());
+            ui.label(RichText::new(title).strong().color(ACCENT));
+            ui.add_space(2.0);
+            add(ui);
+        });
+}
+
+/// Codebook usage: counts per code, dead codes marked, the verdict, a collapse warning.
+pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
+    let Some(cb) = app.view.codebook.clone() else {
+        section(ui, "Codebook usage", |ui| {
+            ui.label(RichText::new("Count how often each skill code is in force.").color(DIM));
+            if ui.button("Count codes (codebook)").clicked() {
+                app.submit("codebook");
+            }
+        });
+        app.bar_rects.clear();
+        return;
+    };
+    let s = &cb.stats;
+    section(ui, "Codebook usage", |ui| {
+        ui.horizontal_wrapped(|ui| {
+            ui.label(format!(
+                "{} of {} codes used · perplexity {:.2} · top code {} carries {:.0}% · {} {} steps",
+                s.used,
+                s.counts.len(),
+                s.perplexity,
+                s.top_code.map_or("-".into(), |c| format!("z{c}")),
+                s.top_share * 100.0,
+                s.total,
+                cb.source.name()
+            ));
+        });
+        if s.collapsed {
+            egui::Frame::new()
+                .fill(Color32::from_rgb(90, 20, 20))
+                .inner_margin(egui::Margin::same(6))
+                .corner_radius(CornerRadius::same(4))
+                .show(ui, |ui| {
+                    ui.label(
+                        RichText::new(format!("INDEX COLLAPSE: {}", s.verdict))
+                            .color(Color32::WHITE)
+                            .strong(),
+                    );
+                });
+        } else {
+            let c = if s.dead.is_empty() { OK } else { WARN };
+            ui.label(RichText::new(&s.verdict).color(c));
+        }
+        if !s.dead.is_empty() {
+            let dead: Vec<String> = s.dead.iter().map(|d| format!("z{d}")).collect();
+            ui.label(
+                RichText::new(format!("dead codes (x in the chart): {}", dead.join(" ")))
+                    .color(BAD),
+            );
+        }
+        let selected = app.selected_code;
+        let bars: Vec<Bar> = s
+            .counts
+            .iter()
+            .enumerate()
+            .map(|(k, &n)| {
+                let mut b = Bar::new(k as f64, n as f64)
+                    .width(0.8)
+                    .name(format!("z{k}"))
+                    .fill(skill_color(k as u32));
+                if selected == Some(k as u32) {
+                    b = b.stroke(Stroke::new(2.5, Color32::WHITE));
+                }
+                b
+            })
+            .collect();
+        let dead: Vec<[f64; 2]> = s.dead.iter().map(|&d| [d as f64, 0.0]).collect();
+        let max = s.counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+        let m = s.counts.len();
+        let mut hovered_x = None;
+        let resp = Plot::new("codebook-plot")
+            .height(170.0)
+            .allow_zoom(false)
+            .allow_drag(false)
+            .allow_scroll(false)
+            .allow_boxed_zoom(false)
+            .allow_double_click_reset(false)
+            .show_grid([false, true])
+            .include_y(0.0)
+            .include_y(max * 1.08)
+            .include_x(-0.7)
+            .include_x(m as f64 - 0.3)
+            .x_axis_formatter(|mark, _| {
+                let v = mark.value;
+                if (v - v.round()).abs() < 1e-6 && v >= 0.0 {
+                    format!("z{}", v.round() as i64)
+                } else {
+                    String::new()
+                }
+            })
+            .y_axis_min_width(36.0)
+            .show(ui, |pu| {
+                pu.bar_chart(BarChart::new("steps per code", bars));
+                if !dead.is_empty() {
+                    pu.points(
+                        Points::new("dead codes", dead)
+                            .shape(MarkerShape::Cross)
+                            .color(BAD)
+                            .radius(6.0),
+                    );
+                }
+                hovered_x = pu.pointer_coordinate().map(|p| p.x);
+            });
+        app.bar_rects = s
+            .counts
+            .iter()
+            .enumerate()
+            .map(|(k, &n)| {
+                let a = resp
+                    .transform
+                    .position_from_point(&PlotPoint::new(k as f64 - 0.4, n as f64));
+                let b = resp
+                    .transform
+                    .position_from_point(&PlotPoint::new(k as f64 + 0.4, 0.0));
+                (k as u32, Rect::from_two_pos(a, b))
+            })
+            .collect();
+        if resp.response.clicked() {
+            if let Some(x) = hovered_x {
+                let k = x.round();
+                if k >= 0.0 && (k as usize) < m {
+                    app.select_code(k as u32);
+                }
+            }
+        }
+        ui.label(
+            RichText::new("Click a bar or a code to list its instructions and steps.").color(DIM),
+        );
+        ui.horizontal_wrapped(|ui| {
+            ui.spacing_mut().item_spacing.x = 4.0;
+            for (k, &n) in s.counts.iter().enumerate() {
+                let k = k as u32;
+                let text =
+                    RichText::new(format!("z{k}")).color(if n == 0 { BAD } else { skill_color(k) });
+                if ui
+                    .selectable_label(selected == Some(k), text)
+                    .on_hover_text(format!("code z{k}: {n} steps"))
+                    .clicked()
+                {
+                    app.select_code(k);
+                }
+            }
+        });
+    });
+}
+
+/// The clicked code: the dataset instructions and steps that use it, and its rollout steps.
+pub fn code_details(app: &mut LcsdApp, ui: &mut Ui) {
+    let Some(code) = app.selected_code else {
+        return;
+    };
+    let mut submit: Vec<String> = Vec::new();
+    section(ui, &format!("Code z{code}"), |ui| {
+        let in_rollout: Vec<usize> = app
+            .view
+            .rollout_steps
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.skill == Some(code))
+            .map(|(i, _)| i)
+            .collect();
+        if !in_rollout.is_empty() {
+            ui.label(format!(
+                "in the rollout: {} of {} steps (first at step {})",
+                in_rollout.len(),
+                app.view.rollout_steps.len(),
+                in_rollout[0]
+            ));
+        }
+        match &app.code_usage {
+            None if app.view.data.is_none() => {
+                ui.label(
+                    RichText::new(
+                        "Load a dataset (`load data PATH`) to list the instructions that use it.",
+                    )
+                    .color(DIM),
+                );
+            }
+            None => {
+                ui.horizontal(|ui| {
+                    ui.spinner();
+                    ui.label("finding the dataset steps that use it…");
+                });
+            }
+            Some(Err(e)) => {
+                ui.label(RichText::new(e).color(BAD));
+            }
+            Some(Ok(u)) => {
+                ui.label(format!(
+                    "{} of {} dataset steps ({:.1}%) in {} episodes, {} distinct instructions",
+                    u.steps,
+                    u.total_steps,
+                    100.0 * u.steps as f64 / u.total_steps.max(1) as f64,
+                    u.episodes,
+                    u.distinct_instructions
+                ));
+                if u.steps == 0 {
+                    ui.label(RichText::new("a dead code: no dataset step uses it").color(BAD));
+                    return;
+                }
+                ui.label(RichText::new("Instructions (steps in this code)").strong());
+                egui::ScrollArea::vertical()
+                    .id_salt(("code-instructions-scroll", code))
+                    .max_height(190.0)
+                    .show(ui, |ui| {
+                        egui::Grid::new(("code-instructions", code))
+                            .striped(true)
+                            .num_columns(2)
+                            .show(ui, |ui| {
+                                for (text, n) in &u.instructions {
+                                    ui.label(RichText::new(n.to_string()).monospace());
+                                    ui.label(text);
+                                    ui.end_row();
+                                }
+                            });
+                    });
+                if u.distinct_instructions > u.instructions.len() {
+                    ui.label(
+                        RichText::new(format!(
+                            "… and {} more instructions",
+                            u.distinct_instructions - u.instructions.len()
+                        ))
+                        .color(DIM),
+                    );
+                }
+                ui.add_space(4.0);
+                ui.label(
+                    RichText::new("Dataset steps (click to open the episode at that step)")
+                        .strong(),
+                );
+                egui::ScrollArea::vertical()
+                    .id_salt(("code-runs-scroll", code))
+                    .max_height(120.0)
+                    .show(ui, |ui| {
+                        ui.horizontal_wrapped(|ui| {
+                            for r in &u.runs {
+                                let label =
+                                    format!("ep {} · {}..{}", r.episode, r.start, r.start + r.len);
+                                if ui.small_button(label).clicked() {
+                                    submit.push(format!("episode {}", r.episode));
+                                    submit.push(format!("frame {}", r.start));
+                                }
+                            }
+                        })
+                    });
+                if u.total_runs > u.runs.len() {
+                    ui.label(RichText::new(format!("… {} runs in all", u.total_runs)).color(DIM));
+                }
+            }
+        }
+    });
+    for l in submit {
+        app.submit(&l);
+    }
+}
+
+/// The skill timeline of the shown rollout or episode: one coloured cell per step, the shown
+/// frame marked; clicking a step shows that frame.
+pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
+    let episode = app.view.focus == Focus::Episode;
+    let per_step: Vec<Option<u32>> = match (&app.view.episode, episode) {
+        (Some(e), true) => match &e.skills {
+            Some(s) => s.iter().map(|&k| Some(k)).collect(),
+            None => vec![None; e.actions.len()],
+        },
+        _ => app.view.rollout_steps.iter().map(|s| s.skill).collect(),
+    };
+    let actions: Vec<String> = match (&app.view.episode, episode) {
+        (Some(e), true) => e.actions.iter().map(|a| a.to_string()).collect(),
+        _ => app
+            .view
+            .rollout_steps
+            .iter()
+            .map(|s| s.action.name().to_string())
+            .collect(),
+    };
+    let title = if episode {
+        "Skill timeline (dataset episode)"
+    } else {
+        "Skill timeline (rollout)"
+    };
+    let mut click = None;
+    section(ui, title, |ui| {
+        if per_step.is_empty() {
+            ui.label(RichText::new("No steps yet: Step or Run.").color(DIM));
+            return;
+        }
+        let runs = skill_runs(&per_step);
+        let n = per_step.len();
+        let width = ui.available_width();
+        let cell = (width / n as f32).clamp(2.0, 18.0);
+        let rows = ((n as f32 * cell) / width).ceil().max(1.0) as usize;
+        let per_row = ((width / cell).floor() as usize).max(1);
+        let h = 22.0;
+        let (resp, painter) =
+            ui.allocate_painter(vec2(width, rows as f32 * (h + 4.0)), Sense::click());
+        let at = |i: usize| {
+            let (r, c) = (i / per_row, i % per_row);
+            Rect::from_min_size(
+                resp.rect.min + vec2(c as f32 * cell, r as f32 * (h + 4.0)),
+                vec2(cell, h),
+            )
+        };
+        for (i, s) in per_step.iter().enumerate() {
+            let r = at(i).shrink2(vec2(if cell > 4.0 { 0.5 } else { 0.0 }, 0.0));
+            let c = s.map(skill_color).unwrap_or(Color32::from_gray(60));
+            painter.rect_filled(r, CornerRadius::ZERO, c);
+        }
+        // Label runs wide enough to hold their code.
+        for run in &runs {
+            let w = run.len as f32 * cell;
+            if w >= 22.0 && run.start / per_row == (run.start + run.len - 1) / per_row {
+                let r0 = at(run.start);
+                let center = pos2(r0.min.x + w / 2.0, r0.center().y);
+                painter.text(
+                    center,
+                    Align2::CENTER_CENTER,
+                    format!("z{}", run.skill),
+                    FontId::monospace(11.0),
+                    Color32::BLACK,
+                );
+            }
+        }
+        let cursor = app.view.frame_index;
+        if cursor < n {
+            painter.rect_stroke(
+                at(cursor).expand(1.5),
+                CornerRadius::ZERO,
+                Stroke::new(2.0, Color32::WHITE),
+                egui::StrokeKind::Outside,
+            );
+        } else {
+            let r = at(n - 1);
+            painter.line_segment(
+                [r.right_top(), r.right_bottom()],
+                Stroke::new(2.0, Color32::WHITE),
+            );
+        }
+        let pick = |p: egui::Pos2| -> Option<usize> {
+            let c = ((p.x - resp.rect.min.x) / cell).floor() as usize;
+            let r = ((p.y - resp.rect.min.y) / (h + 4.0)).floor() as usize;
+            let i = r * per_row + c;
+            (c < per_row && i < n).then_some(i)
+        };
+        if let Some(i) = resp.hover_pos().and_then(pick) {
+            let text = format!(
+                "step {i}: {}{}",
+                actions.get(i).map(String::as_str).unwrap_or("?"),
+                per_step[i]
+                    .map(|k| format!(", skill z{k}"))
+                    .unwrap_or_default()
+            );
+            if resp.clicked() {
+                click = Some(i);
+            }
+            resp.on_hover_text_at_pointer(text);
+        }
+        let distinct: std::collections::BTreeSet<u32> = runs.iter().map(|r| r.skill).collect();
+        ui.label(
+            RichText::new(format!(
+                "{n} steps · {} runs · {} distinct skills: {}",
+                runs.len(),
+                distinct.len(),
+                abbreviate(
+                    &runs
+                        .iter()
+                        .map(|r| format!("z{}", r.skill))
+                        .collect::<Vec<_>>(),
+                    14
+                )
+            ))
+            .monospace()
+            .color(DIM),
+        );
+    });
+    if let Some(i) = click {
+        app.submit(&format!("frame {i}"));
+    }
+}
+
+fn abbreviate(items: &[String], max: usize) -> String {
+    if items.len() <= max {
+        return items.join(" → ");
+    }
+    format!(
+        "{} → … → {}",
+        items[..max / 2].join(" → "),
+        items[items.len() - max / 2..].join(" → ")
+    )
+}
+
+/// The reconstruction: MSE and cosine to the instruction, the nearest dataset instructions.
+pub fn recon(app: &mut LcsdApp, ui: &mut Ui) {
+    let mut go = false;
+    section(ui, "Reconstruction", |ui| {
+        match &app.view.recon {
+            None => {
+                ui.label(
+                    RichText::new(
+                        "Decode the rollout's skill sequence back into the language embedding.",
+                    )
+                    .color(DIM),
+                );
+            }
+            Some(r) => {
+                ui.label(
+                    RichText::new(format!(
+                        "{}: skills {}",
+                        r.source,
+                        r.sequence
+                            .iter()
+                            .map(|k| format!("z{k}"))
+                            .collect::<Vec<_>>()
+                            .join(" → ")
+                    ))
+                    .monospace(),
+                );
+                if r.decoded.len() < r.sequence.len() {
+                    ui.label(
+                        RichText::new(format!(
+                            "the decoder reads the first {}: {}",
+                            r.decoded.len(),
+                            r.decoded
+                                .iter()
+                                .map(|k| format!("z{k}"))
+                                .collect::<Vec<_>>()
+                                .join(" → ")
+                        ))
+                        .monospace()
+                        .color(DIM),
+                    );
+                }
+                ui.label(format!("vs \"{}\"", r.target));
+                ui.horizontal(|ui| {
+                    ui.label(RichText::new(format!("MSE {:.5}", r.mse)).strong());
+                    ui.label(RichText::new(format!("cosine {:.3}", r.cosine)).strong());
+                    if let Some(k) = r.rank {
+                        let c = if k == 0 { OK } else { WARN };
+                        ui.label(
+                            RichText::new(format!("rank {} of {}", k + 1, r.candidates)).color(c),
+                        );
+                    }
+                });
+                if !r.nearest.is_empty() {
+                    ui.label(RichText::new("nearest dataset instructions").strong());
+                    for (t, s) in &r.nearest {
+                        ui.horizontal(|ui| {
+                            ui.add(
+                                egui::ProgressBar::new(s.clamp(0.0, 1.0) as f32)
+                                    .desired_width(90.0)
+                                    .text(format!("{s:.3}")),
+                            );
+                            let text = RichText::new(t);
+                            ui.label(if *t == r.target {
+                                text.color(OK).strong()
+                            } else {
+                                text
+                            });
+                        });
+                    }
+                }
+            }
+        }
+        if ui.button("Decode skills (recon)").clicked() {
+            go = true;
+        }
+    });
+    if go {
+        app.submit("recon");
+    }
+}
+
+/// Viridis at a few stops, linearly interpolated.
+fn viridis(t: f64) -> Color32 {
+    const S: [(u8, u8, u8); 5] = [
+        (68, 1, 84),
+        (59, 82, 139),
+        (33, 145, 140),
+        (94, 201, 98),
+        (253, 231, 37),
+    ];
+    let t = t.clamp(0.0, 1.0) * (S.len() - 1) as f64;
+    let i = (t.floor() as usize).min(S.len() - 2);
+    let f = t - i as f64;
+    let mix = |a: u8, b: u8| (a as f64 + (b as f64 - a as f64) * f).round() as u8;
+    Color32::from_rgb(
+        mix(S[i].0, S[i + 1].0),
+        mix(S[i].1, S[i + 1].1),
+        mix(S[i].2, S[i + 1].2),
+    )
+}
+
+/// The skill-word heatmap (codes × words), painted cell by cell; hovering shows the values,
+/// clicking a row selects its code.
+pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
+    let mut submit = None;
+    let mut select = None;
+    section(ui, "Skill-word map", |ui| {
+        let Some(r) = &app.view.map else {
+            ui.label(
+                RichText::new(
+                    "Which instruction words co-occur with which code, over the loaded data.",
+                )
+                .color(DIM),
+            );
+            app.heat_cells = None;
+            if ui.button("Build the map (map)").clicked() {
+                submit = Some("map".to_string());
+            }
+            return;
+        };
+        let m = &r.map;
+        ui.label(format!(
+            "{} codes × {} words over {} episodes · MI(code; word) = {:.3} bits",
+            m.num_codes,
+            m.words.len(),
+            r.episodes,
+            r.mi_bits
+        ));
+        ui.horizontal(|ui| {
+            for norm in MapNorm::ALL {
+                let label = match norm {
+                    MapNorm::Raw => "counts",
+                    MapNorm::PerCode => "P(word | code)",
+                    MapNorm::PerWord => "P(code | word)",
+                };
+                ui.selectable_value(&mut app.heat_norm, norm, label);
+            }
+        });
+        if m.words.is_empty() {
+            ui.label(
+                RichText::new("the map is empty (no words outside the stop words)").color(DIM),
+            );
+            return;
+        }
+        let values = m.normalised(app.heat_norm);
+        let vmax = values
+            .iter()
+            .flatten()
+            .copied()
+            .fold(0.0f64, f64::max)
+            .max(1e-12);
+        let words = m.words.len().min(40);
+        let label_w = 34.0;
+        let label_h = 70.0;
+        let cell = ((ui.available_width() - label_w) / words as f32).clamp(8.0, 26.0);
+        let ch = cell.min(18.0);
+        let size = vec2(
+            label_w + cell * words as f32,
+            label_h + ch * m.num_codes as f32,
+        );
+        let (resp, painter) = ui.allocate_painter(size, Sense::click());
+        let origin = resp.rect.min + vec2(label_w, label_h);
+        app.heat_cells = Some((origin, vec2(cell, ch)));
+        for (j, w) in m.words.iter().take(words).enumerate() {
+            let p = pos2(origin.x + (j as f32 + 0.5) * cell, origin.y - 4.0);
+            let galley = painter.layout_no_wrap(
+                w.clone(),
+                FontId::proportional(11.0),
+                Color32::from_gray(200),
+            );
+            painter.add(
+                egui::epaint::TextShape::new(p, galley, Color32::from_gray(200))
+                    .with_angle_and_anchor(-std::f32::consts::FRAC_PI_2, Align2::LEFT_CENTER),
+            );
+        }
+        for (k, row) in values.iter().enumerate().take(m.num_codes) {
+            let y = origin.y + k as f32 * ch;
+            let selected = app.selected_code == Some(k as u32);
+            painter.text(
+                pos2(origin.x - 4.0, y + ch / 2.0),
+                Align2::RIGHT_CENTER,
+                format!("z{k}"),
+                FontId::monospace(11.0),
+                if selected {
+                    Color32::WHITE
+                } else {
+                    skill_color(k as u32)
+                },
+            );
+            for (j, &v) in row.iter().enumerate().take(words) {
+                let r = Rect::from_min_size(pos2(origin.x + j as f32 * cell, y), vec2(cell, ch));
+                painter.rect_filled(r.shrink(0.5), CornerRadius::ZERO, viridis(v / vmax));
+            }
+            if selected {
+                painter.rect_stroke(
+                    Rect::from_min_size(pos2(origin.x, y), vec2(cell * words as f32, ch)),
+                    CornerRadius::ZERO,
+                    Stroke::new(1.5, Color32::WHITE),
+                    egui::StrokeKind::Outside,
+                );
+            }
+        }
+        if let Some(p) = resp.hover_pos() {
+            let j = ((p.x - origin.x) / cell).floor();
+            let k = ((p.y - origin.y) / ch).floor();
+            if j >= 0.0 && k >= 0.0 && (j as usize) < words && (k as usize) < m.num_codes {
+                let (j, k) = (j as usize, k as usize);
+                let count = m.counts[k][j];
+                let per = m.normalised(MapNorm::PerCode)[k][j];
+                let per_word = m.normalised(MapNorm::PerWord)[k][j];
+                if resp.clicked() {
+                    select = Some(k as u32);
+                }
+                resp.on_hover_text_at_pointer(format!(
+                    "z{k} × \"{}\"\ncount {count}\nP(word | code) {per:.3}\nP(code | word) {per_word:.3}",
+                    m.words[j]
+                ));
+            }
+        }
+        if m.words.len() > words {
+            ui.label(
+                RichText::new(format!(
+                    "the {words} most frequent of {} words",
+                    m.words.len()
+                ))
+                .color(DIM),
+            );
+        }
+        ui.horizontal(|ui| {
+            ui.label("export");
+            ui.add(egui::TextEdit::singleline(&mut app.export_path).desired_width(160.0));
+            if ui.button("Export heatmap PNG").clicked() {
+                let norm = app.heat_norm.name();
+                submit = Some(format!(
+                    "export heatmap {} {norm}",
+                    lcsd::session::quote(&app.export_path)
+                ));
+            }
+        });
+    });
+    if let Some(l) = submit {
+        app.submit(&l);
+    }
+    if let Some(k) = select {
+        app.select_code(k);
+    }
+}

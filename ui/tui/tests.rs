@@ -1,0 +1,290 @@
+//! The terminal UI on ratatui's `TestBackend`: panels, the grid's agent, the codebook chart's
+//! dead-code marks and collapse warning, any terminal size, the command line's keys, and the
+//! same script typed into the UI giving the same outcomes as headless.
+
+use super::app::{App, Mode};
+use super::draw;
+use lcsd::eval::codebook_stats;
+use lcsd::session::{heading_arrow, CodeSource, CodebookReport, ReconReport, Session};
+use ratatui::backend::TestBackend;
+use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::Terminal;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+fn render(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| draw::draw(f, app)).unwrap();
+    let buf = t.backend().buffer().clone();
+    let mut out = String::new();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            out.push_str(buf[(x, y)].symbol());
+        }
+        out.push('\n');
+    }
+    out
+}
+
+fn key(c: KeyCode) -> KeyEvent {
+    KeyEvent::new(c, KeyModifiers::NONE)
+}
+
+fn type_line(app: &mut App, line: &str) {
+    app.on_key(key(KeyCode::Char(':')));
+    for c in line.chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Enter));
+}
+
+#[test]
+fn panels_and_the_agent_are_drawn() {
+    let app = App::new(Session::new());
+    let screen = render(&app, 160, 50);
+    for title in [
+        "lcsd explorer",
+        "Grid",
+        "Instruction",
+        "Codebook",
+        "Skills",
+        "Reconstruction",
+        "Log",
+        "Command",
+    ] {
+        assert!(screen.contains(title), "{title} missing:\n{screen}");
+    }
+    let f = app.view.frame.as_ref().unwrap();
+    assert_eq!(
+        screen.matches(heading_arrow(f.agent_dir)).count(),
+        2,
+        "the agent and its legend:\n{screen}"
+    );
+    assert!(screen.contains(&app.view.mission), "{screen}");
+    assert!(
+        screen.contains("s  step") && screen.contains("q  quit"),
+        "footer:\n{screen}"
+    );
+}
+
+#[test]
+fn the_codebook_chart_marks_dead_codes_and_warns_of_collapse() {
+    let mut app = App::new(Session::new());
+    let mut counts = vec![40u64, 0, 25, 0, 12, 30, 0, 8];
+    app.view.codebook = Some(CodebookReport {
+        source: CodeSource::Data,
+        stats: codebook_stats(&counts),
+    });
+    let screen = render(&app, 160, 50);
+    assert!(screen.contains("3 dead"), "{screen}");
+    assert_eq!(
+        screen.matches('✗').count(),
+        4,
+        "three bars and the verdict:\n{screen}"
+    );
+    assert!(screen.contains("5/8 used"), "{screen}");
+    counts = vec![1000, 1, 0, 0, 0, 0, 0, 0, 0, 0];
+    app.view.codebook = Some(CodebookReport {
+        source: CodeSource::Rollout,
+        stats: codebook_stats(&counts),
+    });
+    let screen = render(&app, 160, 50);
+    assert!(screen.contains("INDEX COLLAPSE"), "{screen}");
+}
+
+fn rich_app() -> App {
+    let mut app = App::new(Session::new());
+    app.view.codebook = Some(CodebookReport {
+        source: CodeSource::Data,
+        stats: codebook_stats(&(0..20).map(|i| (i * 7 % 5) as u64).collect::<Vec<_>>()),
+    });
+    app.view.recon = Some(ReconReport {
+        source: "rollout".into(),
+        sequence: vec![3, 7, 3, 12],
+        decoded: vec![3, 7, 3],
+        target: "go to the red ball".into(),
+        mse: 0.001,
+        cosine: 0.93,
+        nearest: vec![
+            ("go to the red ball".into(), 0.93),
+            ("go to a ball".into(), 0.9),
+        ],
+        rank: Some(0),
+        candidates: 2,
+    });
+    app.input = "load checkpoint some/long/path/that/does/not/fit".into();
+    app
+}
+
+#[test]
+fn any_size_draws_without_panicking() {
+    let mut app = rich_app();
+    for (w, h) in [
+        (1, 1),
+        (2, 1),
+        (5, 3),
+        (12, 5),
+        (20, 10),
+        (40, 12),
+        (80, 24),
+        (100, 30),
+        (160, 50),
+        (300, 90),
+    ] {
+        for help in [false, true] {
+            for mode in [Mode::Normal, Mode::Command] {
+                app.help = help;
+                app.mode = mode;
+                app.cursor = app.input.chars().count();
+                let _ = render(&app, w, h);
+            }
+        }
+    }
+    let screen = render(&rich_app(), 160, 50);
+    assert!(
+        screen.contains("MSE 0.00100 · cosine 0.930 · rank 1 of 2"),
+        "{screen}"
+    );
+}
+
+#[test]
+fn the_command_line_edits_recalls_and_completes() {
+    let mut app = App::new(Session::new());
+    assert_eq!(app.mode, Mode::Normal);
+    app.on_key(key(KeyCode::Char(':')));
+    assert_eq!(app.mode, Mode::Command);
+    for c in "lo".chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Tab));
+    assert_eq!(app.input, "load ");
+    app.on_key(key(KeyCode::Tab));
+    assert_eq!(app.input, "load checkpoint");
+    app.on_key(key(KeyCode::Tab));
+    assert_eq!(app.input, "load data", "Tab cycles the candidates");
+    app.on_key(key(KeyCode::Esc));
+    assert_eq!((app.mode, app.input.as_str()), (Mode::Normal, ""));
+    type_line(&mut app, "seed 5");
+    type_line(&mut app, "level GoToLocal");
+    assert!(app.wait_idle(Duration::from_secs(30)));
+    assert_eq!(app.view.seed, 5);
+    assert_eq!(app.view.level, "GoToLocal");
+    app.on_key(key(KeyCode::Char(':')));
+    app.on_key(key(KeyCode::Up));
+    assert_eq!(app.input, "level GoToLocal");
+    app.on_key(key(KeyCode::Up));
+    assert_eq!(app.input, "seed 5");
+    app.on_key(key(KeyCode::Down));
+    app.on_key(key(KeyCode::Down));
+    assert_eq!(app.input, "");
+    for c in "seed 9x".chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Backspace));
+    app.on_key(key(KeyCode::Enter));
+    assert!(app.wait_idle(Duration::from_secs(30)));
+    assert_eq!(app.view.seed, 9);
+    // Shortcut keys go through the same commands; an error lands in the log.
+    app.on_key(key(KeyCode::Char('s')));
+    assert!(app.wait_idle(Duration::from_secs(30)));
+    let last = app.outcomes.last().unwrap();
+    assert_eq!(last.command, "step 1");
+    assert!(!last.is_ok());
+    let screen = render(&app, 160, 50);
+    assert!(screen.contains("no checkpoint loaded"), "{screen}");
+    app.on_key(key(KeyCode::Char('?')));
+    assert!(app.help);
+    assert!(render(&app, 160, 50).contains("Help"));
+    app.on_key(key(KeyCode::Char('x')));
+    assert!(!app.help, "any key closes the help");
+    app.on_key(key(KeyCode::Char('q')));
+    assert!(app.quit);
+}
+
+fn tiny_checkpoint(dir: &Path) -> PathBuf {
+    let mut c = lcsd::train::TrainConfig::babyai(lcsd::model::Method::Lcsd);
+    c.max_iterations = Some(15);
+    c.checkpoint_every = 1000;
+    let out = dir.join("run");
+    lcsd::train::train(
+        &lcsd::train::TrainOptions {
+            data: Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100"),
+            out: out.clone(),
+            config: c,
+            resume: false,
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    out.join("ckpt")
+}
+
+/// The same lines typed into the UI and run headless give the same outcomes.
+#[test]
+fn typed_commands_match_the_headless_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(dir.path());
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let q = |p: &Path| lcsd::session::quote(&p.to_string_lossy());
+    let script = [
+        format!("load checkpoint {}", q(&ck)),
+        format!("load data {}", q(&data)),
+        "seed 11".to_string(),
+        "instr \"go to the blue key\"".into(),
+        "step 4".into(),
+        "run".into(),
+        "skills".into(),
+        "codebook".into(),
+        "recon".into(),
+        "episode 1".into(),
+        "frame +2".into(),
+        "map".into(),
+        "stpe".into(),
+        "status".into(),
+    ];
+    let mut headless = Session::new();
+    let want: Vec<_> = script
+        .iter()
+        .map(|l| headless.apply_line(l).to_json())
+        .collect();
+    let mut app = App::new(Session::new());
+    for l in &script {
+        type_line(&mut app, l);
+    }
+    assert!(app.wait_idle(Duration::from_secs(300)));
+    let got: Vec<_> = app.outcomes.iter().map(|o| o.to_json()).collect();
+    assert_eq!(got, want);
+    // The keys for frequent commands are those command lines too.
+    let mut headless_keys = Session::new();
+    let mut app = App::new(Session::new());
+    for l in &script[..4] {
+        headless_keys.apply_line(l);
+        type_line(&mut app, l);
+    }
+    for (k, line) in [
+        ('s', "step"),
+        ('S', "step 10"),
+        ('x', "reset"),
+        ('r', "run"),
+        ('n', "episode next"),
+        ('c', "codebook"),
+        ('d', "recon"),
+    ] {
+        app.on_key(key(KeyCode::Char(k)));
+        headless_keys.apply_line(line);
+    }
+    assert!(app.wait_idle(Duration::from_secs(300)));
+    let want: Vec<_> = headless_keys
+        .log()
+        .map(|e| (e.command.clone(), e.ok, e.lines.clone()))
+        .collect();
+    let got: Vec<_> = app
+        .view
+        .log
+        .iter()
+        .map(|e| (e.command.clone(), e.ok, e.lines.clone()))
+        .collect();
+    assert_eq!(got, want);
+    let screen = render(&app, 160, 50);
+    assert!(screen.contains("episode 0"), "{screen}");
+}
