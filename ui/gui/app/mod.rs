@@ -220,7 +220,6 @@ impl LcsdApp {
                         return;
                     }
                 }
-                self.running = None;
                 self.progress = None;
                 self.code_usage = Some(r);
             }
@@ -562,7 +561,15 @@ impl LcsdApp {
         if let Some(k) = self.view.frame_skill {
             status.push_str(&format!(" · skill z{k}"));
         }
-        ui.horizontal(|ui| {
+        if let Some(f) = &frame {
+            status.push_str(&format!(
+                " · agent ({}, {}) facing {}",
+                f.agent.0,
+                f.agent.1,
+                grid::heading_name(f.agent_dir)
+            ));
+        }
+        ui.horizontal_wrapped(|ui| {
             ui.label(RichText::new(status).color(DIM));
             if let Some(f) = &frame {
                 if let Some(c) = &f.carrying {

@@ -100,9 +100,10 @@ pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
             .include_y(max * 1.08)
             .include_x(-0.7)
             .include_x(m as f64 - 0.3)
-            .x_axis_formatter(|mark, _| {
+            .x_grid_spacer(egui_plot::uniform_grid_spacer(|_| [1.0, 5.0, 10.0]))
+            .x_axis_formatter(move |mark, _| {
                 let v = mark.value;
-                if (v - v.round()).abs() < 1e-6 && v >= 0.0 {
+                if (v - v.round()).abs() < 1e-6 && v >= 0.0 && (v as usize) < m {
                     format!("z{}", v.round() as i64)
                 } else {
                     String::new()
@@ -221,18 +222,19 @@ pub fn code_details(app: &mut LcsdApp, ui: &mut Ui) {
                 ui.label(RichText::new("Instructions (steps in this code)").strong());
                 egui::ScrollArea::vertical()
                     .id_salt(("code-instructions-scroll", code))
+                    .auto_shrink([false, true])
                     .max_height(190.0)
                     .show(ui, |ui| {
-                        egui::Grid::new(("code-instructions", code))
-                            .striped(true)
-                            .num_columns(2)
-                            .show(ui, |ui| {
-                                for (text, n) in &u.instructions {
-                                    ui.label(RichText::new(n.to_string()).monospace());
-                                    ui.label(text);
-                                    ui.end_row();
-                                }
+                        for (text, n) in &u.instructions {
+                            ui.horizontal(|ui| {
+                                ui.add_sized(
+                                    [34.0, 18.0],
+                                    egui::Label::new(RichText::new(n.to_string()).monospace()),
+                                );
+                                // Long instructions end in "…" (hover shows them whole).
+                                ui.add(egui::Label::new(text.as_str()).truncate());
                             });
+                        }
                     });
                 if u.distinct_instructions > u.instructions.len() {
                     ui.label(
@@ -250,6 +252,7 @@ pub fn code_details(app: &mut LcsdApp, ui: &mut Ui) {
                 );
                 egui::ScrollArea::vertical()
                     .id_salt(("code-runs-scroll", code))
+                    .auto_shrink([false, true])
                     .max_height(120.0)
                     .show(ui, |ui| {
                         ui.horizontal_wrapped(|ui| {
@@ -471,11 +474,12 @@ pub fn recon(app: &mut LcsdApp, ui: &mut Ui) {
                                     .text(format!("{s:.3}")),
                             );
                             let text = RichText::new(t);
-                            ui.label(if *t == r.target {
+                            let text = if *t == r.target {
                                 text.color(OK).strong()
                             } else {
                                 text
-                            });
+                            };
+                            ui.add(egui::Label::new(text).wrap());
                         });
                     }
                 }
@@ -562,7 +566,7 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
             .max(1e-12);
         let words = m.words.len().min(40);
         let label_w = 34.0;
-        let label_h = 70.0;
+        let label_h = 84.0;
         let cell = ((ui.available_width() - label_w) / words as f32).clamp(8.0, 26.0);
         let ch = cell.min(18.0);
         let size = vec2(

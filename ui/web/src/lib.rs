@@ -180,7 +180,23 @@ impl Backend for Web {
                 self.release();
             }
         }
-        out.extend(self.inline.poll());
+        let t0 = js_sys::Date::now();
+        let events = self.inline.poll();
+        for e in &events {
+            if let Event::Session(WorkerEvent::Finished { outcome, .. }) = e {
+                // The page's console says what each command cost (it runs on the page's thread).
+                web_sys::console::log_1(
+                    &format!(
+                        "lcsd: {} ({}) in {:.0} ms",
+                        outcome.command,
+                        if outcome.is_ok() { "ok" } else { "error" },
+                        js_sys::Date::now() - t0
+                    )
+                    .into(),
+                );
+            }
+        }
+        out.extend(events);
         out
     }
 
