@@ -25,6 +25,8 @@ if [ "$have" != "$want" ]; then
 fi
 
 profile=${PROFILE:-release}
+# wasm SIMD for the model's matrix products (gemm's simd128 kernels, see ui/web/Cargo.toml).
+export CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUSTFLAGS="${CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUSTFLAGS:--C target-feature=+simd128}"
 cargo build --locked -p lcsd-web --target wasm32-unknown-unknown --profile "$profile"
 dir=$profile
 [ "$profile" = dev ] && dir=debug
