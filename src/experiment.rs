@@ -148,6 +148,7 @@ pub struct RunResult {
     pub level: String,
     pub method: String,
     pub train_seed: u64,
+    /// The run folder, relative to the experiment folder.
     pub run_dir: String,
     pub iterations: u64,
     pub train_seconds: Option<f64>,
@@ -484,7 +485,12 @@ fn run_one(
         level: lname.to_string(),
         method: method.name().to_string(),
         train_seed: seed,
-        run_dir: run_dir.display().to_string(),
+        // Relative to the experiment folder, so results.jsonl can be moved with it.
+        run_dir: run_dir
+            .strip_prefix(out)
+            .unwrap_or(&run_dir)
+            .display()
+            .to_string(),
         iterations: cfg.iterations,
         train_seconds,
         eval_episodes: summary.episodes,
