@@ -220,3 +220,180 @@ fn gen_is_deterministic_across_thread_counts_and_info_summarises() {
         text(&o)
     );
 }
+
+/// Issue 10 item 4: a `gen --overwrite` that fails while writing (here: the file size limit, as
+/// a full disk would; once as an error, once as a kill by SIGXFSZ) leaves the old dataset whole.
+#[test]
+fn failed_gen_overwrite_keeps_the_old_dataset_item4() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    let gen = |episodes: &str, limit: Option<(u64, bool)>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+        c.args(["gen", "--level", "GoToLocal", "--episodes", episodes])
+            .args(["--threads", "1", "--overwrite", "--out"])
+            .arg(&ds)
+            .current_dir(dir.path());
+        if let Some((bytes, kill)) = limit {
+            // SAFETY: only async-signal-safe calls between fork and exec.
+            unsafe {
+                c.pre_exec(move || {
+                    let none = libc::rlimit {
+                        rlim_cur: 0,
+                        rlim_max: 0,
+                    };
+                    let lim = libc::rlimit {
+                        rlim_cur: bytes,
+                        rlim_max: bytes,
+                    };
+                    libc::setrlimit(libc::RLIMIT_CORE, &none);
+                    libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
+                    if !kill {
+                        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                    }
+                    Ok(())
+                });
+            }
+        }
+        c.output().expect("run lcsd")
+    };
+    let o = gen("5", None);
+    assert!(o.status.success(), "{}", text(&o));
+    let manifest = std::fs::read(ds.join("manifest.json")).unwrap();
+    let data = std::fs::read(ds.join("data.safetensors")).unwrap();
+    assert!(data.len() > 2000 && manifest.len() < 16_000);
+    for kill in [false, true] {
+        // 200 episodes are far more than 16 kB: the new data file cannot be written.
+        let o = gen("200", Some((16_000, kill)));
+        assert!(!o.status.success(), "kill={kill}: {}", text(&o));
+        assert_eq!(std::fs::read(ds.join("manifest.json")).unwrap(), manifest);
+        assert_eq!(std::fs::read(ds.join("data.safetensors")).unwrap(), data);
+        lcsd::data::Dataset::open(&ds).expect("the old dataset still opens, hash verified");
+        if !kill {
+            let t = text(&o);
+            assert!(t.contains("data.safetensors"), "{t}");
+            let left: Vec<_> = std::fs::read_dir(&ds)
+                .unwrap()
+                .map(|e| e.unwrap().file_name())
+                .filter(|n| n.to_string_lossy().contains(".tmp"))
+                .collect();
+            assert!(left.is_empty(), "temporary files left: {left:?}");
+        }
+    }
+    // And an overwrite that succeeds replaces it.
+    let o = gen("7", None);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_ne!(std::fs::read(ds.join("manifest.json")).unwrap(), manifest);
+    let steps = lcsd::data::Dataset::open(&ds).unwrap().len_steps();
+    assert!(steps > 0);
+}
+
+/// Issue 10 item 10: the terminal UI, killed by SIGTERM or SIGHUP, gives the terminal back
+/// (raw mode off, main screen) and exits 128 + the signal. Run on a pseudo-terminal.
+#[cfg(feature = "tui")]
+#[test]
+fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
+    use std::io::Read;
+    use std::os::fd::FromRawFd;
+    use std::os::unix::process::{CommandExt, ExitStatusExt};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    for sig in [libc::SIGTERM, libc::SIGHUP] {
+        let (mut master, mut slave) = (0, 0);
+        let ws = libc::winsize {
+            ws_row: 40,
+            ws_col: 120,
+            ws_xpixel: 0,
+            ws_ypixel: 0,
+        };
+        // SAFETY: out-pointers to locals; no termios given (the kernel's cooked default).
+        let r = unsafe {
+            libc::openpty(
+                &mut master,
+                &mut slave,
+                std::ptr::null_mut(),
+                std::ptr::null(),
+                &ws,
+            )
+        };
+        assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+        let cooked = |fd: i32| {
+            // SAFETY: tcgetattr into a zeroed termios of a descriptor we own.
+            let mut t: libc::termios = unsafe { std::mem::zeroed() };
+            assert_eq!(unsafe { libc::tcgetattr(fd, &mut t) }, 0);
+            t.c_lflag & (libc::ICANON | libc::ECHO) == (libc::ICANON | libc::ECHO)
+        };
+        assert!(cooked(slave));
+        let stdio = || unsafe { std::process::Stdio::from_raw_fd(libc::dup(slave)) };
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+        cmd.current_dir(dir.path())
+            .env("TERM", "xterm")
+            .stdin(stdio())
+            .stdout(stdio())
+            .stderr(std::process::Stdio::piped());
+        // SAFETY: setsid and ioctl are async-signal-safe; the pty becomes the controlling
+        // terminal, as in a terminal emulator.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::setsid();
+                libc::ioctl(0, libc::TIOCSCTTY, 0);
+                Ok(())
+            });
+        }
+        let mut child = cmd.spawn().unwrap();
+        let screen = Arc::new(Mutex::new(Vec::<u8>::new()));
+        let reader = {
+            let screen = screen.clone();
+            // SAFETY: the master descriptor is moved into the File, closed by it alone.
+            let mut m = unsafe { std::fs::File::from_raw_fd(master) };
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = m.read(&mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    screen.lock().unwrap().extend_from_slice(&buf[..n]);
+                }
+            })
+        };
+        let has = |s: &[u8], pat: &[u8]| s.windows(pat.len()).any(|w| w == pat);
+        let t0 = Instant::now();
+        while !has(&screen.lock().unwrap(), b"\x1b[?1049h") {
+            assert!(t0.elapsed() < Duration::from_secs(30), "the UI never opened");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        assert!(!cooked(slave), "the UI did not put the terminal in raw mode");
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(child.id() as i32, sig) };
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if t0.elapsed() > Duration::from_secs(10) {
+                let _ = child.kill();
+                panic!("the UI did not exit on signal {sig}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut err = String::new();
+        child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+        assert_eq!(
+            (status.code(), status.signal()),
+            (Some(128 + sig), None),
+            "signal {sig}: {err}"
+        );
+        assert!(cooked(slave), "signal {sig}: the terminal was left in raw mode");
+        // SAFETY: closing our slave descriptor ends the reader (EIO on the master).
+        unsafe { libc::close(slave) };
+        reader.join().unwrap();
+        let out = screen.lock().unwrap().clone();
+        let entered = out.windows(8).position(|w| w == b"\x1b[?1049h").unwrap();
+        assert!(
+            has(&out[entered..], b"\x1b[?1049l"),
+            "signal {sig}: the alternate screen was not left"
+        );
+    }
+}

@@ -1,6 +1,7 @@
 //! `lcsd eval` and `lcsd stats` end to end on tiny checkpoints trained on the bundled GoToSeq
 //! sample: the JSON fields, the same episodes for the same seed whatever the thread count,
-//! refused seed overlaps and observation spaces, and clear errors on damaged evaluation files.
+//! several samplers and both step caps, rephrased instructions, refused seed overlaps and
+//! observation spaces, and clear errors on damaged evaluation files.
 
 use lcsd::eval::{evaluate, read_episodes, EvalError, EvalOptions};
 use lcsd::model::{Method, Model, ModelConfig};
@@ -308,7 +309,7 @@ fn dataset_stats_and_methods_without_skills() {
 #[test]
 fn library_progress_reaches_the_total() {
     let dir = tempfile::tempdir().unwrap();
-    let run = tiny_run(dir.path(), "lisa");
+    let run = tiny_run(dir.path(), "diffusion-lisa");
     let mut opts = EvalOptions::new(&run, 5, 1);
     opts.level = Some("GoToLocal".parse().unwrap());
     opts.threads = 2;
@@ -316,7 +317,7 @@ fn library_progress_reaches_the_total() {
     let s = evaluate(&opts, &mut |d, t| last = (d, t)).unwrap();
     assert_eq!(last, (5, 5));
     assert_eq!(s.records.len(), 5);
-    assert_eq!(s.method, "lisa");
+    assert_eq!(s.method, "diffusion-lisa");
     // LISA holds a skill for `horizon` (10) steps.
     for r in &s.records {
         for w in r.skills.chunks(10) {
@@ -325,4 +326,291 @@ fn library_progress_reaches_the_total() {
     }
     let e = evaluate(&EvalOptions::new(&run, 0, 1), &mut |_, _| {}).unwrap_err();
     assert!(e.to_string().contains("at least 1"), "{e}");
+}
+
+#[test]
+fn several_samplers_and_both_step_caps_from_the_same_rollouts() {
+    use lcsd::eval::{longest_episode, read_summary};
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "lcsd");
+    let (one, two) = (dir.path().join("one"), dir.path().join("two"));
+    let common = [
+        "--checkpoint",
+        p(&run),
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "36",
+        "--seed",
+        "2",
+    ];
+    // One sampler: the folder itself, as before.
+    let mut args = common.to_vec();
+    args.extend(["--sampler", "ddim:10", "--out", p(&one)]);
+    let s1 = eval_json(&args);
+    // Two samplers, comma-separated and repeated: one subfolder each, an array of summaries.
+    let mut args = common.to_vec();
+    args.extend([
+        "--sampler",
+        "ddim:10,ddpm",
+        "--sampler",
+        "ddim:3",
+        "--lisa-cap",
+        "12",
+        "--out",
+        p(&two),
+        "--threads",
+        "2",
+    ]);
+    let all = eval_json(&args);
+    let all = all.as_array().expect("an array with several samplers");
+    let names: Vec<&str> = all
+        .iter()
+        .map(|s| s["sampler_name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["DDIM-10", "DDPM-50", "DDIM-3"]);
+    // The same DDIM-10 rollouts whatever else is evaluated beside them.
+    assert!(
+        std::fs::read(one.join("episodes.jsonl")).unwrap()
+            == std::fs::read(two.join("ddim-10/episodes.jsonl")).unwrap()
+    );
+    assert_eq!(all[0]["successes"], s1["successes"]);
+
+    // Default cap: 2 x the longest demonstration of the training data (found via checkpoint.json).
+    let ds = lcsd::data::Dataset::open(sample()).unwrap();
+    let longest = longest_episode(&ds) as u64;
+    assert!(longest > 1);
+    assert_eq!(s1["lisa_cap"]["source"], "dataset");
+    assert_eq!(s1["lisa_cap"]["longest_demo"], longest);
+    assert_eq!(s1["lisa_cap"]["steps"], 2 * longest);
+    assert_eq!(all[0]["lisa_cap"]["source"], "--lisa-cap");
+    assert_eq!(all[0]["lisa_cap"]["steps"], 12);
+
+    for (s, folder) in all.iter().zip(["ddim-10", "ddpm-50", "ddim-3"]) {
+        let recs = read_episodes(&two.join(folder).join("episodes.jsonl")).unwrap();
+        assert_eq!(recs.len(), 36);
+        let caps = s["caps"].as_array().unwrap();
+        assert_eq!(caps.len(), 2);
+        assert_eq!(caps[0]["cap"], "level");
+        assert!(caps[0]["steps"].is_null());
+        assert_eq!(caps[0]["successes"], s["successes"]);
+        assert_eq!(caps[1]["cap"], "lisa");
+        assert_eq!(caps[1]["steps"], 12);
+        // Under the cap: successes within 12 steps, counted from the recorded episodes.
+        let within: Vec<usize> = recs
+            .iter()
+            .filter(|r| r.success && r.steps <= 12)
+            .map(|r| r.steps)
+            .collect();
+        assert_eq!(caps[1]["successes"].as_u64().unwrap(), within.len() as u64);
+        assert!(caps[1]["successes"].as_u64() <= caps[0]["successes"].as_u64());
+        assert_eq!(caps[1]["episodes"], 36);
+        let rate = caps[1]["success_rate"].as_f64().unwrap();
+        let (lo, hi) = (
+            caps[1]["ci95"][0].as_f64().unwrap(),
+            caps[1]["ci95"][1].as_f64().unwrap(),
+        );
+        assert!(lo <= rate && rate <= hi, "{s}");
+        if within.is_empty() {
+            assert!(caps[1]["mean_steps_success"].is_null());
+        } else {
+            let m = within.iter().sum::<usize>() as f64 / within.len() as f64;
+            assert!((caps[1]["mean_steps_success"].as_f64().unwrap() - m).abs() < 1e-9);
+        }
+        // The summary on disk says the same and loads back.
+        let back = read_summary(&two.join(folder).join("summary.json")).unwrap();
+        assert_eq!(back.caps.len(), 2);
+        assert_eq!(back.records.len(), 36);
+    }
+
+    // A checkpoint whose training data cannot be found: no LISA cap, with the reason.
+    let ckpt = run.join("ckpt");
+    let meta = std::fs::read_to_string(ckpt.join("checkpoint.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&meta).unwrap();
+    v["data"]["dir"] = serde_json::json!("/nonexistent/gotoseq");
+    std::fs::write(ckpt.join("checkpoint.json"), v.to_string()).unwrap();
+    let s = eval_json(&[
+        "--checkpoint",
+        p(&run),
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "2",
+    ]);
+    assert!(s["lisa_cap"].is_null());
+    assert!(
+        s["lisa_cap_missing"]
+            .as_str()
+            .unwrap()
+            .contains("give --lisa-cap"),
+        "{s}"
+    );
+    assert_eq!(s["caps"].as_array().unwrap().len(), 1);
+    // The same sampler twice is refused.
+    let o = lcsd(&[
+        "eval",
+        "--checkpoint",
+        p(&run),
+        "--episodes",
+        "2",
+        "--sampler",
+        "ddim,ddim:10",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("twice"), "{}", text(&o));
+}
+
+#[test]
+fn summaries_written_before_caps_and_rephrasing_still_load() {
+    use lcsd::eval::read_summary;
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "lcsd");
+    let out = dir.path().join("ev");
+    eval_json(&[
+        "--checkpoint",
+        p(&run),
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "3",
+        "--out",
+        p(&out),
+    ]);
+    // Strip what this version added: the summary of an older lcsd.
+    let f = out.join("summary.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&f).unwrap()).unwrap();
+    for k in [
+        "caps",
+        "lisa_cap",
+        "lisa_cap_missing",
+        "rephrase",
+        "rephrased_episodes",
+    ] {
+        v.as_object_mut().unwrap().remove(k);
+    }
+    std::fs::write(&f, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+    let s = read_summary(&f).unwrap();
+    assert!(s.caps.is_empty() && s.lisa_cap.is_none() && s.rephrase.is_none());
+    assert_eq!(s.records.len(), 3);
+    assert!(s.records.iter().all(|r| r.rephrased.is_none()));
+    let o = lcsd(&["stats", "--eval", p(&out)]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn rephrasing_changes_the_policy_input_not_the_mission() {
+    use lcsd::env::babyai::{generate, Level};
+    use lcsd::env::grid::Action;
+    use lcsd::eval::{evaluate_loaded, LoadedCheckpoint, Rephrase};
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "lcsd");
+    let table = dir.path().join("rephrase.txt");
+    std::fs::write(
+        &table,
+        "# GoToLocal: go to the COLOUR OBJECT\ngo to => walk to\nball => sphere\nbox => crate\nkey => token\n",
+    )
+    .unwrap();
+    let rephrase = Rephrase::load(&table).unwrap();
+    let ck = LoadedCheckpoint::load(&run).unwrap();
+    let level: Level = "GoToLocal".parse().unwrap();
+    let mut opts = EvalOptions::new(&run, 40, 5);
+    opts.level = Some(level);
+    opts.threads = 2;
+    let plain = evaluate_loaded(&ck, &opts, &mut |_, _| {}).unwrap();
+    opts.rephrase = Some(rephrase.clone());
+    let reph = evaluate_loaded(&ck, &opts, &mut |_, _| {}).unwrap();
+
+    assert_eq!(reph.rephrase.as_ref(), Some(&rephrase));
+    assert_eq!(reph.rephrased_episodes, Some(40));
+    let mut actions_differ = 0;
+    for (a, b) in plain.records.iter().zip(&reph.records) {
+        // Same level seeds, same missions.
+        assert_eq!((a.seed, &a.instruction), (b.seed, &b.instruction));
+        assert!(a.rephrased.is_none());
+        // The policy saw the rephrased text, whose embedding differs from the mission's.
+        let r = b.rephrased.as_deref().unwrap();
+        assert_eq!(r, rephrase.apply(&b.instruction));
+        assert!(r.starts_with("walk to "), "{r}");
+        assert_ne!(r, b.instruction);
+        assert!(ck.cache.get(r).unwrap()[..] != ck.cache.get(&b.instruction).unwrap()[..]);
+        actions_differ += usize::from(a.actions != b.actions);
+        // Success is the level's verdict on its own mission: replaying the actions in a fresh
+        // env of that seed gives the same outcome.
+        let mut env = generate(level, b.seed).env;
+        assert_eq!(env.mission, b.instruction);
+        let mut success = false;
+        for (i, &act) in b.actions.iter().enumerate() {
+            let st = env.step(Action::from_index(act).unwrap());
+            if st.reward > 0.0 {
+                success = true;
+            }
+            if st.reward > 0.0 || st.terminated || st.truncated {
+                assert_eq!(
+                    i + 1,
+                    b.actions.len(),
+                    "episode {} ran past its end",
+                    b.index
+                );
+            }
+        }
+        assert_eq!(success, b.success, "episode {}", b.index);
+    }
+    // Conditioning on other text changed what the policy did.
+    assert!(actions_differ > 0, "no episode changed under rephrasing");
+    // A table that matches nothing leaves the input, hence the rollouts, as they were.
+    let none =
+        lcsd::eval::Rephrase::parse("zebra => horse\n", std::path::Path::new("n.txt")).unwrap();
+    opts.rephrase = Some(none);
+    let same = evaluate_loaded(&ck, &opts, &mut |_, _| {}).unwrap();
+    assert_eq!(same.rephrased_episodes, Some(0));
+    for (a, b) in plain.records.iter().zip(&same.records) {
+        assert_eq!(a.actions, b.actions);
+    }
+
+    // Through the CLI: recorded beside the original in episodes.jsonl, the table in summary.json.
+    let out = dir.path().join("ev");
+    let s = eval_json(&[
+        "--checkpoint",
+        p(&run),
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "3",
+        "--rephrase",
+        p(&table),
+        "--out",
+        p(&out),
+    ]);
+    assert_eq!(s["rephrase"]["rules"].as_array().unwrap().len(), 4);
+    assert_eq!(s["rephrase"]["rules"][0]["from"], "go to");
+    let line = std::fs::read_to_string(out.join("episodes.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
+    assert!(first["instruction"].as_str().unwrap().starts_with("go to "));
+    assert!(first["rephrased"].as_str().unwrap().starts_with("walk to "));
+    // The shipped example parses and rephrases BabyAI's verbs and nouns.
+    let shipped = Rephrase::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/rephrase-babyai.txt"),
+    )
+    .unwrap();
+    assert_eq!(
+        shipped.apply("pick up the red ball after you put the box next to the door"),
+        "grab the red sphere once you place the crate beside the gate"
+    );
+    // Bad files name the line.
+    std::fs::write(&table, "ball => sphere\nkey token\n").unwrap();
+    let o = lcsd(&["eval", "--checkpoint", p(&run), "--rephrase", p(&table)]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("rephrase.txt:2: 'key token': expected"),
+        "{}",
+        text(&o)
+    );
+    std::fs::write(&table, "# nothing\n").unwrap();
+    let o = lcsd(&["eval", "--checkpoint", p(&run), "--rephrase", p(&table)]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("rephrase.txt:1: no rules"),
+        "{}",
+        text(&o)
+    );
 }

@@ -172,6 +172,7 @@ fn codebook_bad_input_is_an_error() {
 
 fn panel(title: &str, log_y: bool, points: Vec<(f64, f64)>) -> CurvePanel {
     CurvePanel {
+        x_label: None,
         title: title.into(),
         y_label: "loss".into(),
         log_y,
@@ -499,4 +500,113 @@ fn cli_report_commands() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("per-code"));
+}
+
+/// Issue 10 item 1: a ragged `--json` matrix and a `--summary` whose skill-word map is smaller
+/// than its `num_codes`/`words` are errors naming the file (exit 2), never a panic.
+#[test]
+fn ragged_heatmap_inputs_are_errors_item1() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).display().to_string();
+    let refused = |o: &std::process::Output, file: &str, what: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains(file) && err.contains(what) && !err.contains("panicked"),
+            "{err}"
+        );
+    };
+    // Fewer rows of values than row labels, a row shorter than the columns, a longer one.
+    for (name, json, what) in [
+        (
+            "short.json",
+            r#"{"rows":["a","b"],"cols":["x","y"],"values":[[1,2]]}"#,
+            "2 labels but \"values\" has 1 rows",
+        ),
+        (
+            "ragged.json",
+            r#"{"cols":["x","y"],"values":[[1,2],[3]]}"#,
+            "row 1 has 1 values for 2 column labels",
+        ),
+        (
+            "long.json",
+            r#"{"cols":["x"],"values":[[1,2]]}"#,
+            "row 0 has 2 values for 1 column labels",
+        ),
+    ] {
+        std::fs::write(dir.path().join(name), json).unwrap();
+        let e = read_matrix_json(&dir.path().join(name))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(name) && e.contains(what), "{e}");
+        for extra in [&[][..], &["--used-codes-only"][..]] {
+            let mut args = vec!["report", "heatmap", "--json"];
+            let (p, o) = (d(name), d("m.png"));
+            args.extend([p.as_str(), "-o", o.as_str()]);
+            args.extend(extra);
+            refused(&lcsd(&args), name, what);
+        }
+        let (p, o) = (d(name), d("c.png"));
+        refused(
+            &lcsd(&["report", "codebook", "--json", &p, "-o", &o]),
+            name,
+            what,
+        );
+    }
+
+    // A summary: accepted as written, refused once its map is cut short.
+    let counts = vec![vec![3u64, 0], vec![1, 5], vec![0, 0]];
+    let per_code: Vec<u64> = counts.iter().map(|r| r.iter().sum()).collect();
+    let summary = serde_json::json!({
+        "format": lcsd::eval::rollout::SUMMARY_FORMAT,
+        "version": lcsd::eval::rollout::SUMMARY_VERSION,
+        "checkpoint": "run/ckpt", "method": "lcsd", "train_iteration": 10,
+        "level": "BabyAI-GoToSeq-v0", "trained_level": "BabyAI-GoToSeq-v0", "episodes": 2,
+        "seed": 0, "first_seed": 1_000_000_000u64, "seed_rule": "test",
+        "sampler": serde_json::to_value(lcsd::model::SamplerSpec::default()).unwrap(),
+        "sampler_name": "DDIM-10", "chunk": 1, "threads": 1, "successes": 1,
+        "success_rate": 0.5, "ci95": [0.1, 0.9],
+        "outcomes": {"success": 1, "failure": 1, "truncated": 0},
+        "mean_return": 0.5, "mean_steps": 3.0, "mean_steps_success": 3.0,
+        "codebook": serde_json::to_value(lcsd::eval::codebook_stats(&per_code)).unwrap(),
+        "skill_word_mi_bits": 0.5,
+        "skill_word_map": {"num_codes": 3, "words": ["red", "ball"], "counts": counts},
+        "stop_words": ["the"], "not_applicable": null, "elapsed_s": 1.0,
+        "episodes_per_s": 2.0, "steps_per_s": 6.0, "lcsd_version": "0",
+    });
+    let write = |v: &serde_json::Value| {
+        std::fs::write(dir.path().join("summary.json"), v.to_string()).unwrap()
+    };
+    let (s, o) = (d("summary.json"), d("s.png"));
+    let heat = || lcsd(&["report", "heatmap", "--summary", &s, "-o", &o]);
+    write(&summary);
+    let ok = heat();
+    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    for (ptr, cut, what) in [
+        (
+            "/skill_word_map/counts",
+            serde_json::json!([[3, 0]]),
+            "skill_word_map.counts has 1 rows but skill_word_map.num_codes is 3",
+        ),
+        (
+            "/skill_word_map/counts",
+            serde_json::json!([[3, 0], [1], [0, 0]]),
+            "skill_word_map.counts[1] has 1 counts for 2 words",
+        ),
+        (
+            "/codebook/counts",
+            serde_json::json!([3]),
+            "codebook.counts has 1 entries but skill_word_map.num_codes is 3",
+        ),
+    ] {
+        let mut bad = summary.clone();
+        *bad.pointer_mut(ptr).unwrap() = cut;
+        write(&bad);
+        refused(&heat(), "summary.json", what);
+        refused(
+            &lcsd(&["report", "codebook", "--summary", &s, "-o", &o]),
+            "summary.json",
+            what,
+        );
+    }
 }

@@ -46,7 +46,7 @@ fn lcsd_ckpt() -> &'static Path {
 
 fn lisa_ckpt() -> &'static Path {
     static C: OnceLock<PathBuf> = OnceLock::new();
-    C.get_or_init(|| trained(Method::Lisa, "builtin"))
+    C.get_or_init(|| trained(Method::DiffusionLisa, "builtin"))
 }
 
 fn q(p: &Path) -> String {

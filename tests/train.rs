@@ -206,3 +206,335 @@ fn bench_train_prints_json_timings() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--workload"));
 }
+
+/// Issue 9: a 500-step demonstration is trained whole (alone in its batch, never cut), and the
+/// reinitialisation schedule given as a fraction of the run ends where it says: no code is
+/// reset after it, while codes are reset before it.
+#[test]
+fn a_500_step_demo_is_trained_whole_and_the_reinit_schedule_ends() {
+    let dir = tempfile::tempdir().unwrap();
+    let gen = generate_demos(
+        &GenConfig {
+            level: Level::from_name("GoToLocal").unwrap(),
+            episodes: 30,
+            seed: 0,
+            threads: 1,
+        },
+        &|| {},
+    )
+    .unwrap();
+    let mut w = DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"));
+    for e in &gen.episodes {
+        w.push(e).unwrap();
+    }
+    // A long demonstration: a real one's steps repeated to 500.
+    let src = &gen.episodes[0];
+    let mut long = src.clone();
+    long.images = (0..500).map(|i| src.images[i % src.len()]).collect();
+    long.directions = (0..500).map(|i| src.directions[i % src.len()]).collect();
+    long.actions = (0..500).map(|i| src.actions[i % src.len()]).collect();
+    long.seed = 10_000;
+    long.max_steps = 1000;
+    w.push(&long).unwrap();
+    let data = dir.path().join("data");
+    w.finish(&data).unwrap();
+
+    let out = dir.path().join("run");
+    let mut c = cfg(Method::Lcsd, 60);
+    c.batch_transitions = 256;
+    c.model.reinit.every = 5;
+    c.model.reinit.until_fraction = Some(0.25); // the first 15 of 60 steps
+    run(&data, &out, c, false).unwrap();
+    let log = losses(&out);
+    assert_eq!(log.len(), 60);
+    let sizes: Vec<u64> = log
+        .iter()
+        .map(|l| l["transitions"].as_u64().unwrap())
+        .collect();
+    assert!(sizes.contains(&500), "no whole 500-step batch: {sizes:?}");
+    assert!(sizes.iter().all(|&s| s <= 256 || s == 500), "{sizes:?}");
+    let resets: Vec<u64> = log
+        .iter()
+        .filter(|l| !l["reinit"].as_array().unwrap().is_empty())
+        .map(|l| l["iteration"].as_u64().unwrap())
+        .collect();
+    assert!(!resets.is_empty(), "no code was ever reset");
+    assert!(resets.iter().all(|&i| i <= 15), "resets after the schedule's end: {resets:?}");
+    assert!(log.iter().all(|l| l["mean_run_length"].as_f64().unwrap() >= 1.0));
+
+    // The paper's unit: 4 whole trajectories per batch, 31 episodes = 8 batches per epoch.
+    let out = dir.path().join("traj");
+    let mut c = cfg(Method::Lcsd, 9);
+    c.batch_trajectories = Some(4);
+    run(&data, &out, c, false).unwrap();
+    let log = losses(&out);
+    assert_eq!(log[7]["epoch"].as_u64(), Some(0));
+    assert_eq!(log[8]["epoch"].as_u64(), Some(1));
+}
+
+fn iteration_of(ckpt: &Path) -> u64 {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("checkpoint.json")).unwrap())
+            .unwrap();
+    v["iteration"].as_u64().unwrap()
+}
+
+fn entries(run: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("ckpt"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// Issue 10 item 3: a diverging run never writes a checkpoint from the diverging update on,
+/// and names the last checkpoint written before it (or says there is none); `optim.eps = 0`
+/// is refused.
+#[test]
+fn poisoned_checkpoint_is_never_written_item3() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    // The tester's reproduction: every iteration checkpointed, learning rates of 1e6.
+    let mut c = cfg(Method::Lcsd, 10);
+    c.checkpoint_every = 1;
+    c.model.optim.lr_policy = 1e6;
+    c.model.optim.lr_skill = 1e6;
+    let r = dir.path().join("diverge");
+    let e = run(&data, &r, c, false).unwrap_err();
+    match &e {
+        TrainError::NonFinite { checkpoint, .. } => assert_eq!(checkpoint, &None),
+        other => panic!("expected NonFinite, got {other}"),
+    }
+    let msg = e.to_string();
+    assert!(msg.contains("no checkpoint was written"), "{msg}");
+    assert!(
+        entries(&r).is_empty(),
+        "a checkpoint was written: {:?}",
+        entries(&r)
+    );
+
+    // A healthy run of 3 iterations checkpointed, then a diverging update (AdamW moments
+    // blown up to huge finite values, or to NaN) on resuming with a checkpoint every iteration:
+    // the checkpoint of iteration 3 stays the last one and is named.
+    for (poison, what) in [(1e30f64, "loss of the weights to be checkpointed"), (f64::NAN, "weight ")] {
+        let r = dir.path().join(format!("good-then-bad-{poison}"));
+        run(&data, &r, cfg(Method::Lcsd, 3), false).unwrap();
+        let meta_path = r.join("ckpt/checkpoint.json");
+        let mut meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+        meta["config"]["checkpoint_every"] = 1.into();
+        std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
+        let opt_path = r.join("ckpt/optimizer.safetensors");
+        let st = candle_core::safetensors::load(&opt_path, &candle_core::Device::Cpu).unwrap();
+        let st: std::collections::HashMap<String, candle_core::Tensor> = st
+            .into_iter()
+            .map(|(k, t)| {
+                if k.ends_with(".m") {
+                    let p = (t.ones_like().unwrap() * poison).unwrap();
+                    (k, p)
+                } else {
+                    (k, t)
+                }
+            })
+            .collect();
+        candle_core::safetensors::save(&st, &opt_path).unwrap();
+        let weights = std::fs::read(r.join("ckpt/model.safetensors")).unwrap();
+        let e = run(&data, &r, cfg(Method::Lcsd, 10), true).unwrap_err();
+        match &e {
+            TrainError::NonFinite { checkpoint, .. } => {
+                assert_eq!(checkpoint, &Some((r.join("ckpt"), 3)), "{e}")
+            }
+            other => panic!("expected NonFinite, got {other}"),
+        }
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&r.join("ckpt").display().to_string())
+                && msg.contains("(iteration 3)")
+                && msg.contains(what),
+            "{msg}"
+        );
+        assert_eq!(entries(&r), ["ckpt"]);
+        assert_eq!(iteration_of(&r.join("ckpt")), 3);
+        assert_eq!(
+            std::fs::read(r.join("ckpt/model.safetensors")).unwrap(),
+            weights
+        );
+    }
+
+    // A zero epsilon divides by zero in AdamW: refused by validation.
+    let mut c = cfg(Method::Lcsd, 1);
+    c.model.optim.eps = 0.0;
+    let e = run(&data, &dir.path().join("eps"), c, false).unwrap_err();
+    assert!(e.to_string().contains("optim.eps"), "{e}");
+}
+
+/// Issue 10 item 2: every intermediate state of an interrupted checkpoint swap is resumed from
+/// its newest complete checkpoint (exactly, as if never interrupted), and a fresh run refuses
+/// it; `--resume` into a missing folder is an error that creates nothing.
+#[test]
+fn interrupted_swap_is_resumed_not_overwritten_item2() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let straight = dir.path().join("straight");
+    run(&data, &straight, cfg(Method::Lcsd, 8), false).unwrap();
+    let want: Vec<_> = losses(&straight).iter().map(strip_time).collect();
+
+    let copy = |from: &Path, to: &Path| {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    };
+    let r = dir.path().join("r");
+    run(&data, &r, cfg(Method::Lcsd, 2), false).unwrap();
+    let at2 = dir.path().join("at2");
+    copy(&r.join("ckpt"), &at2);
+    // (state, how to make it from a run whose ckpt/ is at `from`, iterations after resuming)
+    type Make<'a> = Box<dyn Fn(&Path) + 'a>;
+    let states: Vec<(&str, Make, u64)> = vec![
+        (
+            "only ckpt.old",
+            Box::new(|r: &Path| std::fs::rename(r.join("ckpt"), r.join("ckpt.old")).unwrap()),
+            4,
+        ),
+        (
+            "only a complete ckpt.new",
+            Box::new(|r: &Path| std::fs::rename(r.join("ckpt"), r.join("ckpt.new")).unwrap()),
+            6,
+        ),
+        (
+            "ckpt.old (older) and a complete ckpt.new",
+            Box::new(|r: &Path| {
+                std::fs::rename(r.join("ckpt"), r.join("ckpt.new")).unwrap();
+                copy(&at2, &r.join("ckpt.old"));
+            }),
+            8,
+        ),
+    ];
+    for (name, make, to) in states {
+        let before = iteration_of(&r.join("ckpt"));
+        make(&r);
+        let left = entries(&r);
+        let e = run(&data, &r, cfg(Method::Lcsd, to), false).unwrap_err();
+        assert!(e.to_string().contains("--resume"), "{name}: {e}");
+        assert_eq!(entries(&r), left, "{name}: the refused fresh run changed it");
+        let s = run(&data, &r, cfg(Method::Lcsd, to), true).unwrap();
+        assert_eq!(s.iterations, to, "{name}: resumed from {before}");
+        assert_eq!(entries(&r), ["ckpt"], "{name}");
+        assert_eq!(iteration_of(&r.join("ckpt")), to, "{name}");
+    }
+    let got: Vec<_> = losses(&r).iter().map(strip_time).collect();
+    assert_eq!(got, want, "the resumed runs differ from an uninterrupted one");
+
+    let missing = dir.path().join("missing");
+    let e = run(&data, &missing, cfg(Method::Lcsd, 2), true).unwrap_err();
+    assert!(e.to_string().contains("does not exist"), "{e}");
+    assert!(!missing.exists(), "--resume created the folder");
+    // An existing folder without a checkpoint: a clear error, not "file not found".
+    std::fs::create_dir_all(&missing).unwrap();
+    let e = run(&data, &missing, cfg(Method::Lcsd, 2), true).unwrap_err();
+    assert!(e.to_string().contains("holds no checkpoint"), "{e}");
+}
+
+/// Issue 10 item 5: metrics lines survive a kill mid-line (resume cuts the log back to the
+/// checkpoint's iteration), a fresh run into a failed run's folder starts a new log, and a run
+/// folder in use by another training is locked.
+#[test]
+fn metrics_log_and_lock_survive_kills_item5() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let straight = dir.path().join("straight");
+    run(&data, &straight, cfg(Method::Lcsd, 5), false).unwrap();
+    let want: Vec<_> = losses(&straight).iter().map(strip_time).collect();
+
+    // Killed after the checkpoint of iteration 2, having logged iteration 3 and half of 4.
+    let r = dir.path().join("r");
+    run(&data, &r, cfg(Method::Lcsd, 2), false).unwrap();
+    let log = r.join("metrics.jsonl");
+    let mut text = std::fs::read_to_string(&log).unwrap();
+    text.push_str(&want[2].to_string());
+    text.push('\n');
+    text.push_str("{\"iteration\":4,\"lo");
+    std::fs::write(&log, text).unwrap();
+    run(&data, &r, cfg(Method::Lcsd, 5), true).unwrap();
+    let got: Vec<_> = losses(&r).iter().map(strip_time).collect();
+    assert_eq!(got, want);
+
+    // A failed run's folder (no checkpoint): the next fresh run's log is its own.
+    let f = dir.path().join("failed");
+    std::fs::create_dir_all(&f).unwrap();
+    std::fs::write(f.join("metrics.jsonl"), "{\"iteration\":99}\n{\"itera").unwrap();
+    run(&data, &f, cfg(Method::Lcsd, 5), false).unwrap();
+    let got: Vec<_> = losses(&f).iter().map(strip_time).collect();
+    assert_eq!(got, want);
+
+    // Two trainings into one folder: the second is refused while the first holds the lock.
+    let l = dir.path().join("locked");
+    std::fs::create_dir_all(&l).unwrap();
+    let lock = lcsd::train::rundir::RunLock::acquire(&l).unwrap();
+    let e = run(&data, &l, cfg(Method::Lcsd, 2), false).unwrap_err();
+    assert!(e.to_string().contains("another process"), "{e}");
+    assert!(!l.join("metrics.jsonl").exists() && entries(&l).is_empty());
+    drop(lock);
+    run(&data, &l, cfg(Method::Lcsd, 2), false).unwrap();
+    assert!(!l.join(".lock").exists(), "the lock outlived the run");
+}
+
+/// Issue 10 item 14: every file of a checkpoint is fsynced before the swap publishes it, and
+/// the run folder is fsynced after each rename of the swap (observed with strace; skipped where
+/// strace cannot run).
+#[test]
+fn checkpoint_files_and_folders_are_fsynced_item14() {
+    let probe = std::process::Command::new("strace")
+        .args(["-o", "/dev/null", "true"])
+        .output();
+    if !probe.is_ok_and(|o| o.status.success()) {
+        eprintln!("strace cannot run here; skipping");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let run = dir.path().join("run");
+    let log = dir.path().join("strace.txt");
+    let o = std::process::Command::new("strace")
+        .args(["-f", "-y", "-e", "trace=fsync,fdatasync,rename,renameat,renameat2", "-o"])
+        .arg(&log)
+        .arg(env!("CARGO_BIN_EXE_lcsd"))
+        .args(["train", "--iterations", "2", "--data"])
+        .arg(&data)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&log).unwrap();
+    let calls: Vec<&str> = text.lines().collect();
+    let run_s = run.display().to_string();
+    let synced = |path: &str| {
+        calls
+            .iter()
+            .position(|l| l.contains("fsync(") && l.contains(&format!("<{path}>")))
+    };
+    let new = format!("{run_s}/ckpt.new");
+    for f in ["model.safetensors", "optimizer.safetensors", "checkpoint.tmp"] {
+        assert!(
+            synced(&format!("{new}/{f}")).is_some(),
+            "{f} was not fsynced:\n{text}"
+        );
+    }
+    assert!(synced(&new).is_some(), "ckpt.new/ was not fsynced:\n{text}");
+    // The rename publishing the checkpoint, then an fsync of the run folder.
+    let publish = calls
+        .iter()
+        .rposition(|l| l.contains("rename") && l.contains(&format!("\"{new}\"")))
+        .unwrap_or_else(|| panic!("no rename of ckpt.new:\n{text}"));
+    assert!(
+        calls[publish..]
+            .iter()
+            .any(|l| l.contains("fsync(") && l.contains(&format!("<{run_s}>"))),
+        "the run folder was not fsynced after publishing:\n{text}"
+    );
+}

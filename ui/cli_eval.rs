@@ -6,8 +6,9 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use lcsd::env::babyai::Level;
 use lcsd::eval::{
-    dataset_report, evaluate_loaded, parse_sampler, read_summary, skill_stats, CodebookStats,
-    EvalOptions, LoadedCheckpoint, SkillWordMap, StopWords, EPISODES_FILE, SUMMARY_FILE,
+    dataset_report, evaluate_samplers, parse_sampler, read_summary, sampler_slug, skill_stats,
+    CodebookStats, EvalOptions, EvalSummary, LoadedCheckpoint, Rephrase, SkillWordMap, StopWords,
+    EPISODES_FILE, SUMMARY_FILE,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -16,8 +17,17 @@ use std::process::ExitCode;
 #[command(
     after_help = "Level seeds: episode i uses seed 1000000000 + SEED * 1000000 + i (the range \
 [1e9, 2e9) dataset manifests reserve for evaluation), or FIRST_SEED + i; seeds the checkpoint was \
-trained on are refused. Results are the same for any --threads. With --out DIR: DIR/episodes.jsonl \
-(seed, instruction, success, steps, return, the skill and action of every step) and DIR/summary.json."
+trained on are refused. Results are the same for any --threads. Several samplers (--sampler \
+ddpm,ddim:10) roll out the same level seeds with the same noise seeds, one after the other. \
+Success is reported under two step caps from the same rollouts: the level's own limit and \
+LISA's, 2 x the longest demonstration of the checkpoint's training data (found through \
+checkpoint.json, or given with --lisa-cap N); an episode counts under LISA's cap only if it \
+succeeded within min(level limit, cap) steps. --rephrase FILE replaces words or phrases of each \
+instruction before the policy sees it (lines `pick up => grab`, `#` comments; whole words, \
+case-insensitive, longest first) while the level's mission still judges success. With --out \
+DIR: DIR/episodes.jsonl (seed, instruction, rephrased instruction, success, steps, return, the \
+skill and action of every step) and DIR/summary.json; with several samplers, one folder per \
+sampler (DIR/ddpm-50, DIR/ddim-10)."
 )]
 pub struct EvalArgs {
     /// Run folder (from `lcsd train`) or its ckpt/ folder.
@@ -26,7 +36,7 @@ pub struct EvalArgs {
     /// Level (short name or gym id); default: the level of the checkpoint's training data.
     #[arg(long)]
     pub level: Option<String>,
-    /// Number of episodes.
+    /// Number of episodes (per sampler).
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
     /// Evaluation seed S: picks the level seeds and the diffusion noise.
@@ -35,10 +45,19 @@ pub struct EvalArgs {
     /// Level seed of the first episode (instead of 1e9 + S * 1e6).
     #[arg(long)]
     pub first_seed: Option<u64>,
-    /// Sampler: ddpm, ddim, ddim:STEPS or ddim:STEPS:ETA; default: the checkpoint's (DDIM-10).
+    /// Samplers, comma-separated or repeated: ddpm (the model's T steps), ddim, ddim:STEPS or
+    /// ddim:STEPS:ETA; default: the checkpoint's (DDIM-10).
+    #[arg(long, value_delimiter = ',')]
+    pub sampler: Vec<String>,
+    /// LISA's step cap in steps (default: 2 x the longest demonstration of the checkpoint's
+    /// training data, when that dataset is found).
     #[arg(long)]
-    pub sampler: Option<String>,
-    /// Write episodes.jsonl and summary.json into this folder.
+    pub lisa_cap: Option<u32>,
+    /// Rephrase table: lines `WORDS => REPLACEMENT` applied to each instruction the policy sees.
+    #[arg(long)]
+    pub rephrase: Option<PathBuf>,
+    /// Write episodes.jsonl and summary.json into this folder (one subfolder per sampler when
+    /// there are several).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Worker threads (0 = all cores).
@@ -47,7 +66,7 @@ pub struct EvalArgs {
     /// Stop words of the skill-word map, comma-separated; default: the, a, to (+ go for GoToSeq).
     #[arg(long)]
     pub stop_words: Option<String>,
-    /// Print the summary as JSON on stdout instead of text.
+    /// Print the summary as JSON on stdout instead of text (an array with several samplers).
     #[arg(long)]
     pub json: bool,
 }
@@ -156,12 +175,13 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
         .as_deref()
         .map(|l| Level::from_name(l).map_err(|e| anyhow::anyhow!("--level: {e}")))
         .transpose()?;
+    let rephrase = a.rephrase.as_deref().map(Rephrase::load).transpose()?;
     let ck = LoadedCheckpoint::load(&a.checkpoint)?;
-    let sampler = a
+    let samplers = a
         .sampler
-        .as_deref()
+        .iter()
         .map(|s| parse_sampler(s, ck.config().diffusion_steps))
-        .transpose()
+        .collect::<Result<Vec<_>, _>>()
         .context("--sampler")?;
     let opts = EvalOptions {
         checkpoint: a.checkpoint.clone(),
@@ -169,47 +189,98 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
         episodes: a.episodes,
         seed: a.seed,
         first_seed: a.first_seed,
-        sampler,
+        sampler: None,
         threads: a.threads,
         stop_words: a.stop_words.as_deref().map(StopWords::parse),
         out: a.out.clone(),
+        lisa_cap: a.lisa_cap,
+        rephrase,
     };
     let pb = progress_bar();
-    let s = evaluate_loaded(&ck, &opts, &mut |done, total| {
-        if pb.length() != Some(total as u64) {
-            pb.set_length(total as u64);
+    let n_samplers = samplers.len().max(1);
+    let all = evaluate_samplers(&ck, &opts, &samplers, &mut |i, done, total| {
+        let total_all = (total * n_samplers) as u64;
+        if pb.length() != Some(total_all) {
+            pb.set_length(total_all);
         }
-        pb.set_position(done as u64);
+        pb.set_position((i * total + done) as u64);
     })?;
     pb.finish_and_clear();
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        let json = if all.len() == 1 {
+            serde_json::to_string_pretty(&all[0])?
+        } else {
+            serde_json::to_string_pretty(&all)?
+        };
+        println!("{json}");
         return Ok(ExitCode::SUCCESS);
     }
+    let s0 = &all[0];
     println!(
         "eval: {} checkpoint {} (iteration {}, trained on {}) on {}",
-        s.method, s.checkpoint, s.train_iteration, s.trained_level, s.level
+        s0.method, s0.checkpoint, s0.train_iteration, s0.trained_level, s0.level
     );
+    match (&s0.lisa_cap, &s0.lisa_cap_missing) {
+        (Some(c), _) => println!("  LISA's step cap: {} steps ({})", c.steps, c.note),
+        (None, Some(why)) => println!("  LISA's step cap: not reported: {why}"),
+        (None, None) => {}
+    }
+    if let (Some(r), Some(n)) = (&s0.rephrase, s0.rephrased_episodes) {
+        println!(
+            "  rephrased: {} rules from {}; {n} of {} instructions changed",
+            r.rules.len(),
+            r.file,
+            s0.episodes
+        );
+    }
+    for s in &all {
+        print_summary(s);
+        if let Some(out) = &a.out {
+            let dir = if all.len() == 1 {
+                out.clone()
+            } else {
+                out.join(sampler_slug(&s.sampler, ck.config().diffusion_steps))
+            };
+            println!(
+                "  wrote {} and {}",
+                dir.join(EPISODES_FILE).display(),
+                dir.join(SUMMARY_FILE).display()
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(s: &EvalSummary) {
     println!(
-        "  {} episodes on level seeds {}..={} (seed {}), sampler {}, {} threads: {:.1} s ({:.1} episodes/s, {:.0} steps/s)",
+        "{}: {} episodes on level seeds {}..={} (seed {}), {} threads: {:.1} s ({:.1} episodes/s, {:.0} steps/s)",
+        s.sampler_name,
         s.episodes,
         s.first_seed,
         s.first_seed + s.episodes as u64 - 1,
         s.seed,
-        s.sampler_name,
         s.threads,
         s.elapsed_s,
         s.episodes_per_s,
         s.steps_per_s
     );
-    println!(
-        "  success {} ({}/{}), 95% Wilson interval [{}, {}]",
-        pct(s.success_rate),
-        s.successes,
-        s.episodes,
-        pct(s.ci95[0]),
-        pct(s.ci95[1])
-    );
+    for c in &s.caps {
+        let what = match c.steps {
+            None => "the level's step limit".to_string(),
+            Some(n) => format!("LISA's cap ({n} steps)"),
+        };
+        println!(
+            "  success under {what}: {} ({}/{}), 95% Wilson interval [{}, {}]{}",
+            pct(c.success_rate),
+            c.successes,
+            c.episodes,
+            pct(c.ci95[0]),
+            pct(c.ci95[1]),
+            c.mean_steps_success
+                .map(|m| format!(", {m:.1} steps per success"))
+                .unwrap_or_default()
+        );
+    }
     println!(
         "  outcomes: {} success, {} failure (mission failed), {} truncated (step limit)",
         s.outcomes.success, s.outcomes.failure, s.outcomes.truncated
@@ -231,14 +302,6 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
     if let Some(na) = &s.not_applicable {
         println!("  not applicable: {na}");
     }
-    if let Some(out) = &a.out {
-        println!(
-            "wrote {} and {}",
-            out.join(EPISODES_FILE).display(),
-            out.join(SUMMARY_FILE).display()
-        );
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {

@@ -1,70 +1,122 @@
-//! `lcsd experiment`: the paper's BabyAI comparison on our implementation (data, training runs,
-//! evaluations, held-out retrieval, the Markdown table), resumable in one folder.
+//! `lcsd experiment`: the paper's BabyAI comparison as a committed protocol and results file.
+//! `run` trains and evaluates the cells that have no row yet and appends a row per finished
+//! cell; `table` regenerates the Markdown tables (and the README's block) from the rows.
 
-use anyhow::Result;
-use clap::Args;
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use lcsd::experiment::{self, Event, ExperimentConfig};
-use std::path::PathBuf;
+use lcsd::experiment::{
+    self, v1, CellFilter, Event, Protocol, RunOptions, DEFAULT_PROTOCOL, DEFAULT_RESULTS,
+};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Args)]
 pub struct ExperimentArgs {
-    /// Levels (comma-separated).
-    #[arg(long, default_value = "GoToSeq", value_delimiter = ',')]
-    levels: Vec<String>,
-    /// Methods (comma-separated presets).
-    #[arg(
-        long,
-        default_value = "lcsd,lang-diffusion,lisa,lisa-init",
-        value_delimiter = ','
+    #[command(subcommand)]
+    cmd: ExperimentCmd,
+}
+
+#[derive(Subcommand)]
+enum ExperimentCmd {
+    /// Run the cells (level, method, training seed) of a protocol that have no row in the
+    /// results file yet; append one row per finished cell.
+    #[command(
+        after_help = "A cell is skipped when the results file has a row with its level, \
+method, seed and protocol hash. An interrupted training run resumes from its checkpoint and \
+finished evaluations are reused (both live in --out). Rows are appended one line at a time with \
+an fsync, so the command can be stopped and rerun at any time."
     )]
-    methods: Vec<String>,
-    /// Training seeds per method (0..N).
-    #[arg(long, default_value_t = 3)]
-    train_seeds: u64,
-    /// Bot demonstrations per level (level seeds 0..N).
-    #[arg(long, default_value_t = 10_000)]
-    demos: u64,
-    /// Optimizer steps per training run (the compute budget).
-    #[arg(long, default_value_t = 3000)]
-    iterations: u64,
-    /// Cap on transitions per training batch.
-    #[arg(long, default_value_t = 256)]
-    batch: usize,
-    /// Text encoder: builtin, bert:PATH, clip:PATH.
-    #[arg(long, default_value = "builtin")]
-    encoder: String,
-    /// Evaluation episodes per run.
-    #[arg(long, default_value_t = 100)]
-    eval_episodes: usize,
-    /// Evaluation seed S (level seeds 1e9 + S * 1e6 ..).
-    #[arg(long, default_value_t = 0)]
-    eval_seed: u64,
-    /// Sampler for the evaluation: ddim:N or ddpm.
-    #[arg(long, default_value = "ddim:10")]
-    sampler: String,
-    /// Held-out demonstrations per level for language retrieval (0 = none).
-    #[arg(long, default_value_t = 200)]
-    heldout: u64,
-    /// Output folder (reused: finished parts are not redone).
-    #[arg(long)]
+    Run(RunArgs),
+    /// Regenerate the Markdown tables from a results file (and the README's table block).
+    #[command(
+        after_help = "Rows whose protocol hash differs from the protocol's are counted in \
+a note below the tables, never mixed in. A results file of the first session's format (rows \
+without a protocol hash) is shown with that session's table when --protocol names its \
+experiment.json. With --readme FILE the text between the lines \
+`<!-- experiment-table:begin -->` and `<!-- experiment-table:end -->` is replaced."
+    )]
+    Table(TableArgs),
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// The protocol (TOML).
+    #[arg(long, default_value = DEFAULT_PROTOCOL)]
+    protocol: PathBuf,
+    /// The results file rows are appended to.
+    #[arg(long, default_value = DEFAULT_RESULTS)]
+    results: PathBuf,
+    /// Work folder for the demonstrations and the runs (not committed).
+    #[arg(long, default_value = "out/experiment")]
     out: PathBuf,
+    /// Only these cells: LEVEL:METHOD:SEED, comma-separated (e.g. BossLevel:lcsd:0).
+    #[arg(long, value_delimiter = ',')]
+    only: Option<Vec<String>>,
+    /// Only these levels (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    levels: Option<Vec<String>>,
+    /// Only these methods (comma-separated; `random` for the floor).
+    #[arg(long, value_delimiter = ',')]
+    methods: Option<Vec<String>>,
+    /// Only these training seeds (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Option<Vec<u64>>,
+    /// Evaluation threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// List the cells still to do, with a time guess from finished rows, and stop.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+#[derive(Args)]
+struct TableArgs {
+    /// The results file.
+    #[arg(long, default_value = DEFAULT_RESULTS)]
+    results: PathBuf,
+    /// The protocol (TOML; or a first-session experiment.json).
+    #[arg(long, default_value = DEFAULT_PROTOCOL)]
+    protocol: PathBuf,
+    /// Replace the table block of this Markdown file (between the experiment-table markers).
+    #[arg(long)]
+    readme: Option<PathBuf>,
+    /// Also write the tables to this file.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 pub fn run(a: ExperimentArgs) -> Result<ExitCode> {
-    let cfg = ExperimentConfig {
-        levels: a.levels,
-        methods: a.methods,
-        train_seeds: a.train_seeds,
-        demos: a.demos,
-        iterations: a.iterations,
-        batch_transitions: a.batch,
-        encoder: a.encoder,
-        eval_episodes: a.eval_episodes,
-        eval_seed: a.eval_seed,
-        sampler: a.sampler,
-        heldout: a.heldout,
+    match a.cmd {
+        ExperimentCmd::Run(r) => run_cells(r),
+        ExperimentCmd::Table(t) => table(t),
+    }
+}
+
+fn hms(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, s / 60 % 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{s}s")
+    }
+}
+
+fn run_cells(a: RunArgs) -> Result<ExitCode> {
+    let plan = Protocol::load(&a.protocol)?;
+    let opts = RunOptions {
+        out: a.out.clone(),
+        results: a.results.clone(),
+        threads: a.threads,
+        filter: CellFilter {
+            only: a.only,
+            levels: a.levels,
+            methods: a.methods,
+            seeds: a.seeds,
+        },
+        dry_run: a.dry_run,
     };
     let pb = ProgressBar::new(1);
     pb.set_style(
@@ -72,9 +124,60 @@ pub fn run(a: ExperimentArgs) -> Result<ExitCode> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let t0 = std::time::Instant::now();
-    let results = experiment::run(&cfg, &a.out, &mut |e| match e {
-        Event::Stage(s) => {
-            pb.suspend(|| eprintln!("[{:>6.0} s] {s}", t0.elapsed().as_secs_f64()));
+    let dry = a.dry_run;
+    let report = experiment::run(&plan, &opts, &mut |e| match e {
+        Event::Plan {
+            todo,
+            done,
+            eta_s,
+            unknown,
+        } => pb.suspend(|| {
+            eprintln!(
+                "protocol {} ({}): {} cells selected, {done} done, {} to do{}",
+                plan.protocol.name,
+                a.protocol.display(),
+                done + todo.len(),
+                todo.len(),
+                match (eta_s, unknown) {
+                    (Some(s), 0) => format!(", about {} by finished rows", hms(s)),
+                    (Some(s), u) => format!(
+                        ", about {} by finished rows plus {u} cells with no guess",
+                        hms(s)
+                    ),
+                    (None, _) if todo.is_empty() => String::new(),
+                    (None, _) => ", no time guess yet (no finished row of these methods)".into(),
+                }
+            );
+            if dry {
+                let rows = experiment::read_results(&opts.results)
+                    .map(|r| r.rows)
+                    .unwrap_or_default();
+                for c in todo {
+                    let g = experiment::estimate_seconds(c, &rows);
+                    println!(
+                        "{}\t{}",
+                        c.key(),
+                        g.map_or("?".to_string(), |s| format!("~{}", hms(s)))
+                    );
+                }
+            }
+        }),
+        Event::Stage {
+            index,
+            of,
+            cell,
+            stage,
+            eta_s,
+        } => {
+            pb.suspend(|| {
+                eprintln!(
+                    "[{:>7}] cell {}/{of} {}: {stage}{}",
+                    hms(t0.elapsed().as_secs_f64()),
+                    index + 1,
+                    cell.key(),
+                    eta_s.map_or(String::new(), |s| format!(" (ETA of the rest ~{})", hms(s)))
+                )
+            });
             pb.set_position(0);
         }
         Event::Train { done, total } => {
@@ -82,38 +185,110 @@ pub fn run(a: ExperimentArgs) -> Result<ExitCode> {
             pb.set_length(total);
             pb.set_position(done);
         }
-        Event::Eval { done, total } => {
-            pb.set_message("eval");
+        Event::Eval {
+            sampler,
+            done,
+            total,
+        } => {
+            pb.set_message(format!("eval {sampler}"));
             pb.set_length(total as u64);
             pb.set_position(done as u64);
         }
-        Event::Done(r) => pb.suspend(|| {
+        Event::Row(r) => pb.suspend(|| {
+            let caps: Vec<String> = r
+                .eval
+                .iter()
+                .map(|f| {
+                    let c: Vec<String> = f
+                        .caps
+                        .iter()
+                        .map(|c| {
+                            format!(
+                                "{} {:.1} % [{:.1}, {:.1}]",
+                                c.cap,
+                                100.0 * c.success_rate,
+                                100.0 * c.ci95[0],
+                                100.0 * c.ci95[1]
+                            )
+                        })
+                        .collect();
+                    format!("{}: {}", f.name, c.join(", "))
+                })
+                .collect();
             eprintln!(
-                "[{:>6.0} s] {} {} seed {}: success {:.1} % [{:.1}, {:.1}]{}{}",
-                t0.elapsed().as_secs_f64(),
+                "[{:>7}] {}:{}:{} done ({} training, {} evaluation): {}",
+                hms(t0.elapsed().as_secs_f64()),
                 r.level,
                 r.method,
-                r.train_seed,
-                100.0 * r.success_rate,
-                100.0 * r.ci95[0],
-                100.0 * r.ci95[1],
-                r.codes_used
-                    .map_or(String::new(), |c| format!(", {c} codes used")),
-                r.retrieval_top1.map_or(String::new(), |t| format!(
-                    ", retrieval top-1 {:.1} %",
-                    100.0 * t
-                ))
+                r.seed,
+                r.train.as_ref().map_or("no".into(), |t| hms(t.seconds)),
+                hms(r.eval_seconds),
+                caps.join("; ")
             )
         }),
+        Event::Warning(w) => pb.suspend(|| eprintln!("warning: {w}")),
     })?;
     pb.finish_and_clear();
-    let table = std::fs::read_to_string(a.out.join("table.md"))?;
-    println!("{table}");
-    println!(
-        "{} runs; results {}; table {}",
-        results.len(),
-        a.out.join("results.jsonl").display(),
-        a.out.join("table.md").display()
-    );
+    if !dry {
+        println!(
+            "{} rows appended to {} ({} cells of the selection were done already)",
+            report.rows.len(),
+            a.results.display(),
+            report.skipped
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("md.tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+    Ok(())
+}
+
+fn table(a: TableArgs) -> Result<ExitCode> {
+    let res = experiment::read_results(&a.results)?;
+    for w in &res.warnings {
+        eprintln!("warning: {w}");
+    }
+    let is_v1 = a.protocol.extension().is_some_and(|e| e == "json");
+    let text = if is_v1 {
+        let cfg: v1::ExperimentConfig = serde_json::from_str(
+            &std::fs::read_to_string(&a.protocol)
+                .with_context(|| format!("reading {}", a.protocol.display()))?,
+        )
+        .with_context(|| {
+            format!(
+                "{}: not a first-session experiment.json",
+                a.protocol.display()
+            )
+        })?;
+        if !res.rows.is_empty() {
+            eprintln!(
+                "note: {} rows of the current format are not part of a first-session table",
+                res.rows.len()
+            );
+        }
+        v1::table(&cfg, &res.legacy)
+    } else {
+        let plan = Protocol::load(&a.protocol)?;
+        experiment::table(&plan, &res.rows, res.legacy.len())
+    };
+    if res.rows.is_empty() && res.legacy.is_empty() && !a.results.exists() {
+        eprintln!("note: {} does not exist yet: no rows", a.results.display());
+    }
+    print!("{text}");
+    if let Some(out) = &a.out {
+        write_file(out, &text)?;
+        eprintln!("wrote {}", out.display());
+    }
+    if let Some(readme) = &a.readme {
+        if is_v1 {
+            bail!("--readme takes the table of a current protocol, not a first-session one");
+        }
+        experiment::update_readme(readme, &text)?;
+        eprintln!("replaced the table block of {}", readme.display());
+    }
     Ok(ExitCode::SUCCESS)
 }

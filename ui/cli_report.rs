@@ -24,6 +24,9 @@ pub enum ReportCmd {
     Heatmap(HeatmapArgs),
     /// Per-code usage of an evaluation as a bar chart, dead codes marked.
     Codebook(CodebookArgs),
+    /// Success of runs' evaluated weight snapshots against optimizer steps and training minutes
+    /// (`lcsd train --snapshot-every N`, then `lcsd eval` of each RUN/snapshots/iter-N).
+    Snapshots(CurvesArgs),
 }
 
 #[derive(Args)]
@@ -105,6 +108,7 @@ pub fn run(cmd: ReportCmd) -> Result<ExitCode> {
         ReportCmd::Curves(a) => curves(a),
         ReportCmd::Heatmap(a) => heatmap(a),
         ReportCmd::Codebook(a) => codebook(a),
+        ReportCmd::Snapshots(a) => snapshots(a),
     }
 }
 
@@ -231,6 +235,7 @@ fn from_summary(path: &Path) -> Result<Evaluated> {
             path.display()
         );
     };
+    check_summary_map(path, &map, &codebook)?;
     Ok(Evaluated {
         episodes: s.episodes,
         stop: s.stop_words.clone(),
@@ -238,6 +243,39 @@ fn from_summary(path: &Path) -> Result<Evaluated> {
         map,
         codebook,
     })
+}
+
+/// A summary's skill-word map must be `num_codes` rows of one count per word, and its codebook
+/// `num_codes` counts: a hand-edited or truncated `summary.json` is refused naming the field.
+fn check_summary_map(path: &Path, map: &SkillWordMap, codebook: &CodebookStats) -> Result<()> {
+    let p = path.display();
+    if map.counts.len() != map.num_codes {
+        bail!(
+            "{p}: skill_word_map.counts has {} rows but skill_word_map.num_codes is {}",
+            map.counts.len(),
+            map.num_codes
+        );
+    }
+    if let Some((i, r)) = map
+        .counts
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.len() != map.words.len())
+    {
+        bail!(
+            "{p}: skill_word_map.counts[{i}] has {} counts for {} words (skill_word_map.words)",
+            r.len(),
+            map.words.len()
+        );
+    }
+    if codebook.counts.len() != map.num_codes {
+        bail!(
+            "{p}: codebook.counts has {} entries but skill_word_map.num_codes is {}",
+            codebook.counts.len(),
+            map.num_codes
+        );
+    }
+    Ok(())
 }
 
 fn load_evaluated(
@@ -257,8 +295,10 @@ fn display_method(m: &str) -> String {
     match m {
         "lcsd" => "LCSD",
         "lang-diffusion" => "Lang+Diffusion",
-        "lisa" => "LISA",
-        "lisa-init" => "LISA+init",
+        // The diffusion-policy VQ baseline is the paper's "diffusion encoder" ablation, not LISA
+        // (a Decision Transformer); checkpoints from before the rename say `lisa`.
+        "diffusion-lisa" | "lisa" => "Diffusion-LISA",
+        "diffusion-lisa-init" | "lisa-init" => "Diffusion-LISA+init",
         "lcsd-no-reinit" => "LCSD w/o reinit",
         "lcsd-no-decoder" => "LCSD w/o decoder",
         other => other,
@@ -493,5 +533,23 @@ fn codebook(a: CodebookArgs) -> Result<ExitCode> {
         a.out.display(),
         chart.counts.len()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn snapshots(a: CurvesArgs) -> Result<ExitCode> {
+    let panels = lcsd::report::snapshots::snapshot_curves(&a.runs)?;
+    let title = a
+        .title
+        .unwrap_or_else(|| "Success against training length".to_string());
+    curves_png(&a.out, &title, &panels)?;
+    for (run, c) in a.runs.iter().zip(&panels[0].curves) {
+        let pts: Vec<String> = c
+            .points
+            .iter()
+            .map(|(x, y)| format!("{x:.0}: {y:.1}%"))
+            .collect();
+        println!("{}: {}", run.display(), pts.join(", "));
+    }
+    println!("wrote {}", a.out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -13,7 +13,7 @@ pub struct TrainArgs {
     /// Dataset directory (from `lcsd gen`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Method preset: lcsd, lang-diffusion, lisa, lisa-init, lcsd-no-reinit, lcsd-no-decoder.
+    /// Method preset: lcsd, lang-diffusion, diffusion-lisa, diffusion-lisa-init, lcsd-no-reinit, lcsd-no-decoder.
     #[arg(long, default_value = "lcsd")]
     pub method: String,
     /// TOML configuration (keys of `TrainConfig`; `[model]` for the model's). Command-line
@@ -41,9 +41,49 @@ pub struct TrainArgs {
     /// Text encoder: builtin, builtin:DIM, bert:PATH, clip:PATH.
     #[arg(long)]
     pub encoder: Option<String>,
-    /// Cap on transitions per batch.
+    /// Cap on transitions per batch (whole trajectories; a longer one goes alone).
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Batches of this many whole trajectories instead of a transition cap (the paper: 256).
+    #[arg(long)]
+    pub batch_trajectories: Option<usize>,
+    /// Keep a copy of the weights every N iterations in OUT/snapshots/ (for success curves).
+    #[arg(long)]
+    pub snapshot_every: Option<u64>,
+    /// Set any configuration key, as in the TOML file: `--set model.w_rec=0.5`,
+    /// `--set model.decoder_input='"even-runs"'` (the value is TOML; a bare word is a string).
+    /// Applied after --config, before the other options. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// Applies `KEY=VALUE` overrides (dotted keys into the TOML tables) to a configuration.
+pub fn apply_overrides(cfg: TrainConfig, sets: &[String]) -> Result<TrainConfig> {
+    if sets.is_empty() {
+        return Ok(cfg);
+    }
+    let mut doc: toml::Table = toml::from_str(&cfg.to_toml()).context("printing the configuration")?;
+    for s in sets {
+        let (key, value) = s
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--set {s}: expected KEY=VALUE"))?;
+        let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+            Ok(mut t) => t.remove("v").expect("parsed key"),
+            Err(_) => toml::Value::String(value.to_string()),
+        };
+        let parts: Vec<&str> = key.trim().split('.').collect();
+        let mut table = &mut doc;
+        for p in &parts[..parts.len() - 1] {
+            table = table
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(Default::default()))
+                .as_table_mut()
+                .ok_or_else(|| anyhow::anyhow!("--set {s}: `{p}` is not a table"))?;
+        }
+        table.insert(parts[parts.len() - 1].to_string(), value);
+    }
+    let text = toml::to_string(&doc).context("printing the configuration")?;
+    TrainConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("--set: {e}"))
 }
 
 pub fn run(a: TrainArgs) -> Result<ExitCode> {
@@ -51,7 +91,7 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         .method
         .parse()
         .map_err(|e| anyhow::anyhow!("--method: {e}"))?;
-    let mut cfg = match &a.config {
+    let cfg = match &a.config {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
@@ -62,6 +102,8 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         }
         None => TrainConfig::babyai(method),
     };
+    let mut cfg = apply_overrides(cfg, &a.set)?;
+    cfg.model.method = method;
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
@@ -80,15 +122,24 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
     if let Some(b) = a.batch {
         cfg.batch_transitions = b;
     }
+    if a.batch_trajectories.is_some() {
+        cfg.batch_trajectories = a.batch_trajectories;
+    }
+    if a.snapshot_every.is_some() {
+        cfg.snapshot_every = a.snapshot_every;
+    }
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    let unit = match cfg.batch_limit() {
+        lcsd::train::BatchLimit::Transitions(n) => format!("batch <= {n} transitions"),
+        lcsd::train::BatchLimit::Trajectories(n) => format!("batch = {n} trajectories"),
+    };
     eprintln!(
-        "training {} on {} into {} (seed {}, batch <= {} transitions, text encoder {})",
+        "training {} on {} into {} (seed {}, {unit}, text encoder {})",
         cfg.model.method.name(),
         a.data.display(),
         a.out.display(),
         cfg.seed,
-        cfg.batch_transitions,
         cfg.text_encoder
     );
     let pb = ProgressBar::new(0);
@@ -108,8 +159,13 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         }
         pb.set_position(p.iteration);
         pb.set_message(format!(
-            "ep {} loss {:.4} ddpm {:.4} recon {:.4} codes {}",
-            p.epoch, p.report.total, p.report.ddpm, p.report.recon, p.report.codes_used
+            "ep {} loss {:.4} ddpm {:.4} recon {:.4} codes {} run {:.2}",
+            p.epoch,
+            p.report.total,
+            p.report.ddpm,
+            p.report.recon,
+            p.report.codes_used,
+            p.report.mean_run_length
         ));
     })?;
     pb.finish_and_clear();

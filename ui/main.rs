@@ -47,7 +47,7 @@ enum Cmd {
         #[command(subcommand)]
         cmd: cli_data::DataCmd,
     },
-    /// Train a method (lcsd, lang-diffusion, lisa, ...) on a dataset.
+    /// Train a method (lcsd, lang-diffusion, diffusion-lisa, ...) on a dataset.
     Train(cli_train::TrainArgs),
     /// Evaluate a checkpoint: rollouts on held-out level seeds (all cores, deterministic per
     /// seed), success rate with a 95% Wilson interval, codebook usage, the skill-word map and MI.

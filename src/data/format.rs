@@ -1,10 +1,12 @@
 //! Writing datasets: the tensor schema of `data.safetensors` and the atomic [`DatasetWriter`].
 //!
-//! A write goes: (if overwriting) remove the old `manifest.json`; write `data.safetensors` to a
-//! temporary file in the dataset directory while hashing it, fsync, rename; then the same for
-//! `manifest.json`. The manifest is the commit point: a directory without one is not a dataset,
-//! and a crash at any point leaves either the old dataset or no manifest, never a manifest that
-//! describes a half-written data file.
+//! A write goes: write `data.safetensors` to a temporary file in the dataset directory while
+//! hashing it, fsync; the same for `manifest.json`; only then (if overwriting) remove the old
+//! `manifest.json`, rename the data file and then the manifest into place, fsyncing the
+//! directory. The manifest is the commit point: a directory without one is not a dataset, and a
+//! crash at any point leaves either the old dataset, or (only within the final renames) no
+//! manifest, never a manifest that describes a half-written data file. A write that fails (disk
+//! full, killed) before the final renames leaves the old dataset as it was.
 
 use std::borrow::Cow;
 use std::fs::{File, OpenOptions};
@@ -261,17 +263,10 @@ impl DatasetWriter {
         }
 
         std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, "creating", e))?;
-        if std::fs::symlink_metadata(&manifest_path).is_ok() {
-            if !self.overwrite {
-                return Err(DataError::AlreadyExists {
-                    path: dir.to_path_buf(),
-                });
-            }
-            // Uncommit the old dataset first, so that no manifest ever describes the new data
-            // file before its hash is known.
-            std::fs::remove_file(&manifest_path)
-                .map_err(|e| DataError::io(&manifest_path, "removing", e))?;
-            sync_dir(dir)?;
+        if std::fs::symlink_metadata(&manifest_path).is_ok() && !self.overwrite {
+            return Err(DataError::AlreadyExists {
+                path: dir.to_path_buf(),
+            });
         }
 
         let le64 =
@@ -345,9 +340,11 @@ impl DatasetWriter {
             })
             .collect();
 
-        let (data_bytes, data_sha256) = write_atomic(dir, &data_path, |w| {
+        // The new files are written beside the old dataset, which stays whole until both are.
+        let data_tmp = write_staged(dir, &data_path, |w| {
             write_safetensors(w, &tensors, &data_path)
         })?;
+        let (data_bytes, data_sha256) = (data_tmp.bytes, data_tmp.sha256.clone());
         drop(tensors);
 
         let manifest = Manifest {
@@ -377,11 +374,20 @@ impl DatasetWriter {
                 path: manifest_path.clone(),
                 source,
             })?;
-        write_atomic(dir, &manifest_path, |w| {
+        let manifest_tmp = write_staged(dir, &manifest_path, |w| {
             w.write_all(&json)
                 .and_then(|()| w.write_all(b"\n"))
                 .map_err(|e| DataError::io(&manifest_path, "writing", e))
         })?;
+        if std::fs::symlink_metadata(&manifest_path).is_ok() {
+            // Uncommit the old dataset first, so that no manifest ever describes the new data
+            // file before its hash is known (or the new manifest the old data file).
+            std::fs::remove_file(&manifest_path)
+                .map_err(|e| DataError::io(&manifest_path, "removing", e))?;
+            sync_dir(dir)?;
+        }
+        data_tmp.commit(dir, &data_path)?;
+        manifest_tmp.commit(dir, &manifest_path)?;
         Ok(DatasetSummary {
             dir: dir.to_path_buf(),
             manifest,
@@ -510,16 +516,33 @@ impl Drop for TempFile {
 
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// Writes `dest` atomically: `body` writes into a temporary file in `dir`, which is then flushed,
-/// fsynced and renamed over `dest`, and `dir` fsynced. Returns the size and SHA-256 (hex) of what
-/// was written.
+/// A fsynced temporary file waiting to be renamed into place (removed if dropped before).
+struct Staged {
+    tmp: TempFile,
+    /// Size and SHA-256 (hex) of what was written.
+    bytes: u64,
+    sha256: String,
+}
+
+impl Staged {
+    /// Renames the file over `dest` and fsyncs `dir`.
+    fn commit(mut self, dir: &Path, dest: &Path) -> Result<(), DataError> {
+        std::fs::rename(&self.tmp.path, dest)
+            .map_err(|e| DataError::io(dest, "renaming into place", e))?;
+        self.tmp.armed = false;
+        sync_dir(dir)
+    }
+}
+
+/// Writes the future content of `dest`: `body` writes into a temporary file in `dir`, which is
+/// then flushed and fsynced; [`Staged::commit`] renames it into place.
 // On wasm32 (the web explorer, which never writes datasets) `File` is a stub without `Drop`.
 #[cfg_attr(target_arch = "wasm32", allow(clippy::drop_non_drop))]
-fn write_atomic(
+fn write_staged(
     dir: &Path,
     dest: &Path,
     body: impl FnOnce(&mut dyn Write) -> Result<(), DataError>,
-) -> Result<(u64, String), DataError> {
+) -> Result<Staged, DataError> {
     let name = dest
         .file_name()
         .map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
@@ -552,11 +575,11 @@ fn write_atomic(
     file.sync_all()
         .map_err(|e| DataError::io(&tmp.path, "syncing", e))?;
     drop(file);
-    let mut tmp = tmp;
-    std::fs::rename(&tmp.path, dest).map_err(|e| DataError::io(dest, "renaming into place", e))?;
-    tmp.armed = false;
-    sync_dir(dir)?;
-    Ok((bytes, hex(&hasher.finalize())))
+    Ok(Staged {
+        tmp,
+        bytes,
+        sha256: hex(&hasher.finalize()),
+    })
 }
 
 /// Fsyncs a directory so that renames in it are durable (a no-op where directories cannot be

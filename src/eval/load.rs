@@ -54,7 +54,7 @@ impl LoadedCheckpoint {
 /// and emits its 7 discrete actions; `what` names the checkpoint and `level` the level, for the
 /// message.
 pub fn check_babyai_spaces(cfg: &ModelConfig, what: &Path, level: &str) -> Result<()> {
-    let obs_ok = matches!(cfg.obs, ObsSpec::Minigrid151 | ObsSpec::MinigridOnehot);
+    let obs_ok = cfg.obs.is_minigrid();
     if !obs_ok || cfg.state_dim != cfg.obs.dim() {
         let had = match cfg.obs {
             ObsSpec::State { dim } => {

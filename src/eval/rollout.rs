@@ -15,13 +15,26 @@
 //! **Success** is the mission completed before the level's step limit (reward > 0), as in
 //! BabyAI; an episode ends on success, on failure (the verifier says the mission can no longer
 //! be completed, e.g. the wrong object was picked up) or on truncation at `max_steps`.
+//!
+//! **Two step caps** from the same rollouts (SPEC.md §9): the level's own limit (what the env
+//! truncates at) and LISA's, twice the longest demonstration of the training data: an episode
+//! counts as a success under LISA's cap only if it succeeded within `min(level limit, cap)`
+//! steps. Since an episode's first `n` steps do not depend on the limit, this is the success
+//! an evaluation truncated at the cap would have given. The cap comes from `--lisa-cap N` or
+//! from the checkpoint's training dataset when it can be found ([`lisa_cap_for`]).
+//!
+//! **Rephrasing** ([`Rephrase`]): with a rephrase table, the policy is conditioned on the
+//! rephrased instruction (its text embedding is computed from the rephrased text) while the
+//! level's mission and verifier judge success; `episodes.jsonl` records both texts. The
+//! skill-word map counts the words of the original mission.
 
 use super::error::{EvalError, Result};
 use super::load::{check_babyai_spaces, sampler_name, LoadedCheckpoint};
+use super::rephrase::Rephrase;
 use super::stats::{
     codebook_stats, count_codes, wilson, CodebookStats, SkillWordMap, StopWords, Z_95,
 };
-use crate::data::DEFAULT_EVAL_SEED_START;
+use crate::data::{Dataset, DEFAULT_EVAL_SEED_START};
 use crate::env::babyai::{generate, BabyAiEnv, Level};
 use crate::env::grid::Action;
 use crate::model::{ModelRng, ObsFeatures, Policy, SamplerSpec, SkillId, SkillTracker};
@@ -101,6 +114,12 @@ pub struct EvalOptions {
     pub stop_words: Option<StopWords>,
     /// Write `episodes.jsonl` and `summary.json` here.
     pub out: Option<PathBuf>,
+    /// LISA's step cap, given explicitly (`--lisa-cap N`); `None` = twice the longest
+    /// demonstration of the checkpoint's training data when that dataset can be found
+    /// ([`lisa_cap_for`]).
+    pub lisa_cap: Option<u32>,
+    /// Rephrase the instructions the policy sees.
+    pub rephrase: Option<Rephrase>,
 }
 
 impl EvalOptions {
@@ -117,6 +136,8 @@ impl EvalOptions {
             threads: 0,
             stop_words: None,
             out: None,
+            lisa_cap: None,
+            rephrase: None,
         }
     }
 }
@@ -141,7 +162,11 @@ pub struct EpisodeRecord {
     pub index: usize,
     /// Level seed.
     pub seed: u64,
+    /// The level's mission (what the verifier judges).
     pub instruction: String,
+    /// What the policy was given instead, under `--rephrase` (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rephrased: Option<String>,
     pub success: bool,
     pub outcome: Outcome,
     /// Actions taken.
@@ -163,6 +188,128 @@ pub struct OutcomeCounts {
     pub success: usize,
     pub failure: usize,
     pub truncated: usize,
+}
+
+/// LISA's step cap of an evaluation and where it came from.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LisaCap {
+    /// The cap in steps.
+    pub steps: u32,
+    /// The longest training demonstration, when the cap was derived from the dataset.
+    pub longest_demo: Option<u32>,
+    /// `"--lisa-cap"` or `"dataset"`.
+    pub source: String,
+    /// For people: which file or flag gave it.
+    pub note: String,
+}
+
+/// Success under one step cap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CapResult {
+    /// `"level"` (the level's own limit) or `"lisa"` (2 × the longest training demonstration).
+    pub cap: String,
+    /// The cap in steps; `None` for the level's limit (per episode, `max_steps`).
+    pub steps: Option<u32>,
+    pub successes: usize,
+    pub episodes: usize,
+    pub success_rate: f64,
+    /// 95% Wilson score interval.
+    pub ci95: [f64; 2],
+    /// Mean length of the episodes that count as successes under this cap.
+    pub mean_steps_success: Option<f64>,
+}
+
+/// Success of `records` under a step cap: an episode counts if it succeeded within
+/// `min(max_steps, cap)` steps (`cap = None`: the level's limit).
+pub fn cap_result(records: &[EpisodeRecord], cap: Option<u32>) -> CapResult {
+    let ok: Vec<&EpisodeRecord> = records
+        .iter()
+        .filter(|r| r.success && cap.is_none_or(|c| r.steps <= c as usize))
+        .collect();
+    let n = records.len();
+    let k = ok.len();
+    let (lo, hi) = wilson(k as u64, n as u64, Z_95);
+    CapResult {
+        cap: if cap.is_some() { "lisa" } else { "level" }.into(),
+        steps: cap,
+        successes: k,
+        episodes: n,
+        success_rate: if n == 0 { 0.0 } else { k as f64 / n as f64 },
+        ci95: [lo, hi],
+        mean_steps_success: (k > 0)
+            .then(|| ok.iter().map(|r| r.steps as f64).sum::<f64>() / k as f64),
+    }
+}
+
+/// The longest episode of a dataset, in steps (0 for an empty one).
+pub fn longest_episode(ds: &Dataset) -> u32 {
+    ds.episode_offsets()
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as u32)
+        .max()
+        .unwrap_or(0)
+}
+
+/// LISA's cap for a checkpoint: `explicit` if given, else twice the longest demonstration of
+/// its training data. The dataset is looked for at the path the checkpoint records, as given
+/// and relative to the run folder and its parents, and must be the one trained on (same data
+/// hash). `Err(why)` when no cap can be had.
+pub fn lisa_cap_for(
+    ck: &LoadedCheckpoint,
+    explicit: Option<u32>,
+) -> std::result::Result<LisaCap, String> {
+    if let Some(n) = explicit {
+        return Ok(LisaCap {
+            steps: n,
+            longest_demo: None,
+            source: "--lisa-cap".into(),
+            note: format!("given: --lisa-cap {n}"),
+        });
+    }
+    let recorded = PathBuf::from(&ck.meta.data.dir);
+    let mut candidates = vec![recorded.clone()];
+    if recorded.is_relative() {
+        // The run folder is ck.dir's parent (ck.dir is RUN/ckpt).
+        candidates.extend(
+            ck.dir
+                .ancestors()
+                .skip(1)
+                .take(5)
+                .map(|a| a.join(&recorded)),
+        );
+    }
+    let mut why = Vec::new();
+    for c in candidates {
+        if !c.join(crate::data::MANIFEST_FILE).exists() {
+            continue;
+        }
+        match Dataset::open_unverified(&c) {
+            Ok(ds) if ds.data_sha256() == ck.meta.data.sha256 => {
+                let longest = longest_episode(&ds);
+                return Ok(LisaCap {
+                    steps: longest.saturating_mul(2),
+                    longest_demo: Some(longest),
+                    source: "dataset".into(),
+                    note: format!(
+                        "2 x {longest} steps: the longest of the {} demonstrations in {}, the checkpoint's training data",
+                        ds.len_episodes(),
+                        c.display()
+                    ),
+                });
+            }
+            Ok(_) => why.push(format!("{} holds other data (another hash)", c.display())),
+            Err(e) => why.push(format!("{}: {e}", c.display())),
+        }
+    }
+    Err(format!(
+        "the checkpoint's training data {} was not found{}; give --lisa-cap N (2 x its longest demonstration)",
+        ck.meta.data.dir,
+        if why.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", why.join("; "))
+        }
+    ))
 }
 
 /// `summary.json`: the figures of one evaluation. `records` (the episodes) is not part of the
@@ -204,6 +351,23 @@ pub struct EvalSummary {
     pub mean_steps: f64,
     /// Mean length of the successful episodes (`None` without successes).
     pub mean_steps_success: Option<f64>,
+    /// LISA's step cap (`None`: unknown; see `lisa_cap_missing`).
+    #[serde(default)]
+    pub lisa_cap: Option<LisaCap>,
+    /// Why there is no LISA cap, when there is none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lisa_cap_missing: Option<String>,
+    /// Success under each step cap: the level's limit, then LISA's (when known). Empty in
+    /// summaries written before the caps were reported.
+    #[serde(default)]
+    pub caps: Vec<CapResult>,
+    /// The rephrase table the policy's instructions went through (`None`: the missions as
+    /// they are).
+    #[serde(default)]
+    pub rephrase: Option<Rephrase>,
+    /// Episodes whose instruction the table changed.
+    #[serde(default)]
+    pub rephrased_episodes: Option<usize>,
     /// Usage of the skills chosen during the evaluation (`None`: not applicable).
     pub codebook: Option<CodebookStats>,
     /// Plug-in MI between the selected code and instruction words, bits (`None`: not
@@ -259,6 +423,7 @@ fn chunk_seed(seed: u64, chunk: u64) -> u64 {
 
 struct Running {
     env: BabyAiEnv,
+    rephrased: Option<String>,
     text: std::sync::Arc<[f32]>,
     tracker: SkillTracker,
     skills: Vec<SkillId>,
@@ -278,6 +443,7 @@ fn run_chunk(
     seeds: &[u64],
     first_index: usize,
     sampler: &SamplerSpec,
+    rephrase: Option<&Rephrase>,
     rng_seed: u64,
     done: &mpsc::Sender<usize>,
 ) -> Result<Vec<EpisodeRecord>> {
@@ -285,9 +451,12 @@ fn run_chunk(
     let mut envs: Vec<Running> = Vec::with_capacity(seeds.len());
     for &s in seeds {
         let env = generate(level, s).env;
-        let text = cache.get(&env.mission)?;
+        // The policy's instruction; the env keeps its mission for the verifier.
+        let rephrased = rephrase.map(|r| r.apply(&env.mission));
+        let text = cache.get(rephrased.as_deref().unwrap_or(&env.mission))?;
         envs.push(Running {
             env,
+            rephrased,
             text,
             tracker: SkillTracker::new(),
             skills: Vec::new(),
@@ -361,6 +530,7 @@ fn run_chunk(
                 index: first_index + k,
                 seed,
                 instruction: r.env.mission,
+                rephrased: r.rephrased,
                 success: outcome == Outcome::Success,
                 outcome,
                 steps: r.actions.len(),
@@ -419,6 +589,13 @@ pub fn evaluate_loaded(
             )));
         }
     }
+    if opts.lisa_cap == Some(0) {
+        return Err(EvalError::Invalid("--lisa-cap must be at least 1".into()));
+    }
+    let (lisa_cap, lisa_cap_missing) = match lisa_cap_for(ck, opts.lisa_cap) {
+        Ok(c) => (Some(c), None),
+        Err(why) => (None, Some(why)),
+    };
     let stop = opts
         .stop_words
         .clone()
@@ -453,6 +630,7 @@ pub fn evaluate_loaded(
                             s,
                             c * CHUNK,
                             &sampler,
+                            opts.rephrase.as_ref(),
                             chunk_seed(opts.seed, c as u64),
                             &tx,
                         )
@@ -510,6 +688,16 @@ pub fn evaluate_loaded(
             )),
         )
     };
+    let mut caps = vec![cap_result(&records, None)];
+    if let Some(c) = &lisa_cap {
+        caps.push(cap_result(&records, Some(c.steps)));
+    }
+    let rephrased_episodes = opts.rephrase.as_ref().map(|_| {
+        records
+            .iter()
+            .filter(|r| r.rephrased.as_ref().is_some_and(|t| *t != r.instruction))
+            .count()
+    });
     let summary = EvalSummary {
         format: SUMMARY_FORMAT.into(),
         version: SUMMARY_VERSION,
@@ -536,6 +724,11 @@ pub fn evaluate_loaded(
         mean_return: records.iter().map(|r| r.ret).sum::<f64>() / nf,
         mean_steps: steps as f64 / nf,
         mean_steps_success: (successes > 0).then(|| success_steps as f64 / successes as f64),
+        lisa_cap,
+        lisa_cap_missing,
+        caps,
+        rephrase: opts.rephrase.clone(),
+        rephrased_episodes,
         codebook,
         skill_word_mi_bits: mi,
         skill_word_map: map,
@@ -551,6 +744,59 @@ pub fn evaluate_loaded(
         write_outputs(out, &summary)?;
     }
     Ok(summary)
+}
+
+/// The folder name of a sampler's outputs when one evaluation covers several samplers:
+/// `ddpm-50`, `ddim-10`, `ddim-10-eta0.5`.
+pub fn sampler_slug(s: &SamplerSpec, diffusion_steps: usize) -> String {
+    match *s {
+        SamplerSpec::Ddpm => format!("ddpm-{diffusion_steps}"),
+        SamplerSpec::Ddim { steps, eta } => {
+            if eta == 0.0 {
+                format!("ddim-{steps}")
+            } else {
+                format!("ddim-{steps}-eta{eta}")
+            }
+        }
+    }
+}
+
+/// [`evaluate_loaded`] once per sampler, on the same level seeds and noise seeds (`opts.sampler`
+/// is ignored; an empty `samplers` means the checkpoint's own). With `opts.out`, a single
+/// sampler writes into `opts.out` itself and several write into `opts.out/SLUG/`
+/// ([`sampler_slug`]). `progress(sampler index, done, total)` counts each sampler's episodes.
+pub fn evaluate_samplers(
+    ck: &LoadedCheckpoint,
+    opts: &EvalOptions,
+    samplers: &[SamplerSpec],
+    progress: &mut dyn FnMut(usize, usize, usize),
+) -> Result<Vec<EvalSummary>> {
+    let own = [ck.policy.cfg.sampler];
+    let samplers = if samplers.is_empty() {
+        &own[..]
+    } else {
+        samplers
+    };
+    let steps = ck.policy.cfg.diffusion_steps;
+    if samplers
+        .iter()
+        .enumerate()
+        .any(|(i, s)| samplers[..i].contains(s))
+    {
+        return Err(EvalError::Invalid(
+            "the same sampler is listed twice".into(),
+        ));
+    }
+    let mut out = Vec::with_capacity(samplers.len());
+    for (i, s) in samplers.iter().enumerate() {
+        let mut o = opts.clone();
+        o.sampler = Some(*s);
+        if samplers.len() > 1 {
+            o.out = opts.out.as_ref().map(|d| d.join(sampler_slug(s, steps)));
+        }
+        out.push(evaluate_loaded(ck, &o, &mut |d, t| progress(i, d, t))?);
+    }
+    Ok(out)
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename.
@@ -714,6 +960,7 @@ mod tests {
             index: i,
             seed: 10 + i as u64,
             instruction: "go to the red ball".into(),
+            rephrased: None,
             success: i.is_multiple_of(2),
             outcome: if i.is_multiple_of(2) {
                 Outcome::Success
@@ -773,6 +1020,59 @@ mod tests {
         // Missing.
         let e = read_episodes(&dir.path().join("nope.jsonl")).unwrap_err();
         assert!(matches!(e, EvalError::Io { .. }));
+    }
+
+    #[test]
+    fn caps_count_successes_within_the_cap() {
+        let mut recs: Vec<EpisodeRecord> = (0..4).map(record).collect();
+        // Successes: episodes 0 (2 steps) and 2; make episode 2 long.
+        recs[2].steps = 50;
+        recs[2].actions = vec![2; 50];
+        recs[2].skills = vec![SkillId(0); 50];
+        let level = cap_result(&recs, None);
+        assert_eq!(
+            (level.cap.as_str(), level.successes, level.episodes),
+            ("level", 2, 4)
+        );
+        assert_eq!(level.success_rate, 0.5);
+        assert_eq!(level.mean_steps_success, Some(26.0));
+        assert_eq!(level.ci95, {
+            let (a, b) = wilson(2, 4, Z_95);
+            [a, b]
+        });
+        // A cap of 10 steps keeps episode 0 only; a cap equal to the length keeps both.
+        let lisa = cap_result(&recs, Some(10));
+        assert_eq!(
+            (lisa.cap.as_str(), lisa.steps, lisa.successes),
+            ("lisa", Some(10), 1)
+        );
+        assert_eq!(lisa.mean_steps_success, Some(2.0));
+        assert_eq!(cap_result(&recs, Some(50)).successes, 2);
+        assert_eq!(cap_result(&recs, Some(1)).mean_steps_success, None);
+        assert_eq!(cap_result(&[], None).success_rate, 0.0);
+    }
+
+    #[test]
+    fn old_records_load_and_rephrased_is_optional() {
+        let r = record(0);
+        let line = serde_json::to_string(&r).unwrap();
+        assert!(!line.contains("rephrased"), "{line}");
+        let mut r2 = record(1);
+        r2.rephrased = Some("walk to the red sphere".into());
+        let line2 = serde_json::to_string(&r2).unwrap();
+        assert!(line2.contains("\"rephrased\":\"walk to the red sphere\""));
+        assert_eq!(serde_json::from_str::<EpisodeRecord>(&line2).unwrap(), r2);
+        assert_eq!(serde_json::from_str::<EpisodeRecord>(&line).unwrap(), r);
+    }
+
+    #[test]
+    fn slugs() {
+        assert_eq!(sampler_slug(&SamplerSpec::Ddpm, 50), "ddpm-50");
+        assert_eq!(sampler_slug(&SamplerSpec::default(), 50), "ddim-10");
+        assert_eq!(
+            sampler_slug(&SamplerSpec::Ddim { steps: 5, eta: 0.5 }, 50),
+            "ddim-5-eta0.5"
+        );
     }
 
     #[test]

@@ -182,9 +182,7 @@ pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tens
             ),
         ));
     }
-    let cfg: ModelConfig = serde_json::from_str(
-        meta.get("config").map(String::as_str).unwrap_or(""),
-    )
+    let cfg = ModelConfig::from_stored_json(meta.get("config").map(String::as_str).unwrap_or(""))
     .map_err(|e| {
         ck(
             path,

@@ -53,13 +53,20 @@ pub enum ReinitMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ReinitConfig {
-    /// Which rule (the method preset may switch it off: `lisa`, `lcsd-no-reinit`).
+    /// Which rule (the method preset may switch it off: `diffusion-lisa`, `lcsd-no-reinit`).
     pub mode: ReinitMode,
     /// Check every this many training iterations; usage is counted over this window.
     /// **\[decision\]** the paper gives no value; 50.
     pub every: u64,
     /// Only while the epoch is below this (paper: 200).
     pub until_epoch: u64,
+    /// Only during the first this fraction of the run's planned optimizer steps (the paper: the
+    /// first 200 of 1500 iterations, 0.1333). Needs the planned length, which the trainer sets
+    /// ([`crate::model::Model::set_planned_iterations`]); ignored when unknown. Absent in
+    /// configurations written before it existed (no fraction limit).
+    pub until_fraction: Option<f64>,
+    /// Only up to and including this optimizer step.
+    pub until_iteration: Option<u64>,
     /// `uniform` mode: a code is dead when used fewer times than this in the window.
     pub dead_threshold: u64,
     /// `kmeans` mode: Lloyd iterations.
@@ -72,9 +79,37 @@ impl Default for ReinitConfig {
             mode: ReinitMode::Lcsd,
             every: 50,
             until_epoch: 200,
+            until_fraction: Some(200.0 / 1500.0),
+            until_iteration: None,
             dead_threshold: 1,
             kmeans_iters: 10,
         }
+    }
+}
+
+impl ReinitConfig {
+    /// The last optimizer step (1-based) at which codes may be reset in a run of `planned` steps:
+    /// the smaller of `until_iteration` and `⌈until_fraction · planned⌉`; `None` when neither
+    /// bounds it (the epoch limit still applies).
+    pub fn last_iteration(&self, planned: Option<u64>) -> Option<u64> {
+        let by_fraction = match (self.until_fraction, planned) {
+            (Some(f), Some(p)) => Some((f * p as f64).ceil() as u64),
+            _ => None,
+        };
+        match (self.until_iteration, by_fraction) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// Checks the schedule's values.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if let Some(f) = self.until_fraction {
+            if !(f.is_finite() && f > 0.0 && f <= 1.0) {
+                return Err(format!("`reinit.until_fraction` must be in (0, 1], got {f}"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -292,12 +327,14 @@ impl Codebook {
     }
 
     /// Whether the schedule calls for a reinitialisation check now: `iteration` (1-based) a
-    /// multiple of `every`, and `epoch` (0-based) below `until_epoch`.
-    pub fn reinit_due(cfg: &ReinitConfig, iteration: u64, epoch: u64) -> bool {
+    /// multiple of `every`, at most [`ReinitConfig::last_iteration`] of a run of `planned`
+    /// steps, and `epoch` (0-based) below `until_epoch`.
+    pub fn reinit_due(cfg: &ReinitConfig, iteration: u64, epoch: u64, planned: Option<u64>) -> bool {
         matches!(cfg.mode, ReinitMode::Lcsd | ReinitMode::Uniform)
             && cfg.every > 0
             && iteration > 0
             && iteration.is_multiple_of(cfg.every)
+            && cfg.last_iteration(planned).is_none_or(|last| iteration <= last)
             && epoch < cfg.until_epoch
     }
 

@@ -32,7 +32,8 @@ use super::policy::{
     StepReport,
 };
 use super::rng::ModelRng;
-use super::skill_decoder::DecoderSlots;
+use super::policy::ReconReduction;
+use super::skill_decoder::{mean_run_length, DecoderSlots};
 use super::{ModelError, Result};
 use candle_core::{CpuStorage, Storage, Tensor};
 use std::collections::HashMap;
@@ -440,8 +441,10 @@ struct Coefs {
     commit: f32,
     /// α · w_codebook · 2 / (R · d), 0 with EMA
     codebook: f32,
-    /// α · w_rec · 2 / (N · L)
+    /// α · w_rec · 2 / N (`sum` reduction) or α · w_rec · 2 / (N · L) (`mean`)
     recon: f32,
+    /// Factor of the text embedding where it is a network input.
+    text_scale: f32,
 }
 
 /// One thread's share: trajectories `trajs` = steps `rows`, encoder rows `enc_rows`.
@@ -510,7 +513,9 @@ fn part_step(
             let n = traj_of[g - r0];
             let row = &mut enc_in[i * (s + l)..(i + 1) * (s + l)];
             row[..s].copy_from_slice(&obs[g * s..(g + 1) * s]);
-            row[s..].copy_from_slice(&text[n * l..(n + 1) * l]);
+            for (o, &v) in row[s..].iter_mut().zip(&text[n * l..(n + 1) * l]) {
+                *o = v * job.coefs.text_scale;
+            }
         }
         let act = mlp_forward(&p.enc, &enc_in, r, ws);
         let z = act.out.clone(); // (r, d)
@@ -534,7 +539,12 @@ fn part_step(
     } else {
         for i in 0..b {
             let n = traj_of[i];
-            cond[i * l..(i + 1) * l].copy_from_slice(&text[n * l..(n + 1) * l]);
+            for (o, &v) in cond[i * l..(i + 1) * l]
+                .iter_mut()
+                .zip(&text[n * l..(n + 1) * l])
+            {
+                *o = v * job.coefs.text_scale;
+            }
         }
     }
     let mut d_cond = ws.zeroed(if skills { b * d } else { 0 });
@@ -548,7 +558,7 @@ fn part_step(
             .chain(std::iter::once(job.trajs.end))
             .map(|n| batch.offsets[n] - r0)
             .collect();
-        let slots = DecoderSlots::new(&out.step_indices, &local_offsets, k);
+        let slots = DecoderSlots::new(&out.step_indices, &local_offsets, k, cfg.decoder_input);
         let nh = job.trajs.len();
         let zero = vec![0f32; d];
         let pad: &[f32] = p.no_skill.map(|(v, _)| v).unwrap_or(&zero);
@@ -916,6 +926,10 @@ impl FusedTrainer {
         let nt = batch.num_trajectories();
         let d = cfg.skill_dim;
         let ema = matches!(cfg.codebook_update, CodebookUpdate::Ema { .. });
+        let recon_norm = match cfg.recon_reduction {
+            ReconReduction::Sum => nt as f64,
+            ReconReduction::Mean => (nt * l) as f64,
+        };
         let coefs = Coefs {
             ddpm: (cfg.gamma * 2.0 / (bsz * a) as f64) as f32,
             commit: (cfg.alpha * cfg.w_commit * 2.0 / (r * d) as f64) as f32,
@@ -924,7 +938,8 @@ impl FusedTrainer {
             } else {
                 (cfg.alpha * cfg.w_codebook * 2.0 / (r * d) as f64) as f32
             },
-            recon: (cfg.alpha * cfg.w_rec * 2.0 / (nt * l) as f64) as f32,
+            recon: (cfg.alpha * cfg.w_rec * 2.0 / recon_norm) as f32,
+            text_scale: cfg.text_input_scale(),
         };
         let parts = if self.threads > 1 && bsz >= 16 {
             split_trajectories(&batch.offsets, self.threads)
@@ -995,6 +1010,9 @@ impl FusedTrainer {
             stats.step_indices.extend(o.step_indices);
             bufs.push(g);
         }
+        if cfg.method.uses_skills() {
+            stats.mean_run_length = mean_run_length(&stats.step_indices, &batch.offsets);
+        }
         let skills = cfg.method.uses_skills();
         let ddpm = (dsum / (bsz * a) as f64) as f32;
         let commit = if skills {
@@ -1003,7 +1021,7 @@ impl FusedTrainer {
             0.0
         };
         let recon = if model.decoder.is_some() {
-            (rsum / (nt * l) as f64) as f32
+            (rsum / recon_norm) as f32
         } else {
             0.0
         };
@@ -1229,10 +1247,11 @@ impl FusedPolicy {
                 text.len()
             )));
         }
+        let scale = self.cfg.text_input_scale();
         let mut x = Vec::with_capacity(b * (s + l));
         for i in 0..b {
             x.extend_from_slice(&obs[i * s..(i + 1) * s]);
-            x.extend_from_slice(&text[i * l..(i + 1) * l]);
+            x.extend(text[i * l..(i + 1) * l].iter().map(|v| v * scale));
         }
         let z = mlp_infer(&self.enc, &x, b);
         Ok(nearest_codes(&z, &self.codes, self.cfg.skill_dim)
@@ -1382,7 +1401,8 @@ impl FusedPolicy {
             }
             (c, d, trackers.iter().map(|t| t.skill).collect())
         } else {
-            (text.to_vec(), l, vec![None; b])
+            let scale = cfg.text_input_scale();
+            (text.iter().map(|v| v * scale).collect(), l, vec![None; b])
         };
         let parallel = self.pool.is_some();
         let parts: Vec<Range<usize>> = if parallel && b >= 2 {
@@ -1646,7 +1666,7 @@ mod tests {
 
     #[test]
     fn fused_policy_matches_candle_policy() {
-        for m in [Method::Lcsd, Method::LangDiffusion, Method::Lisa] {
+        for m in [Method::Lcsd, Method::LangDiffusion, Method::DiffusionLisa] {
             for every in [true, false] {
                 let mut cfg = tiny_config(m);
                 cfg.condition_every_block = every;

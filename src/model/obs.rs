@@ -6,6 +6,9 @@
 //!
 //! * [`Minigrid151`]: LISA's BabyAI state, the 7×7×3 MiniGrid encoding (object, colour, state
 //!   indices) as 147 raw values, then the agent direction one-hot (4): D = 151.
+//! * [`Minigrid151Unit`]: the same 151 values with each channel divided by its largest index
+//!   (object / 10, colour / 5, state / 2), so that every feature lies in [0, 1], the scale of the
+//!   direction one-hot and of a standardised text embedding beside it.
 //! * [`MinigridOneHot`]: one-hot per channel and cell, 11 object + 6 colour + 3 state = 20 values
 //!   for each of the 49 cells (980, cell-major: cell 0's 20 values first), then the direction
 //!   one-hot: D = 984.
@@ -183,6 +186,33 @@ impl ObsFeatures for Minigrid151 {
     }
 }
 
+/// [`Minigrid151`] with each channel scaled to [0, 1] (D = 151).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Minigrid151Unit;
+
+impl ObsFeatures for Minigrid151Unit {
+    fn name(&self) -> String {
+        "minigrid151-unit".into()
+    }
+
+    fn dim(&self) -> usize {
+        IMAGE_BYTES + NUM_DIRECTIONS
+    }
+
+    fn write(&self, index: usize, obs: &Observation<'_>, out: &mut [f32]) -> Result<(), ObsError> {
+        let (image, direction) = minigrid(index, obs)?;
+        let scale = CHANNELS.map(|(_, limit)| 1.0 / (limit - 1) as f32);
+        for (cell, enc) in image.chunks_exact(3).enumerate() {
+            check_cell(index, cell, enc)?;
+            for c in 0..3 {
+                out[3 * cell + c] = enc[c] as f32 * scale[c];
+            }
+        }
+        out[IMAGE_BYTES + direction as usize] = 1.0;
+        Ok(())
+    }
+}
+
 /// One-hot per channel: 20 values per cell (11 object, 6 colour, 3 state), cell-major, then the
 /// direction one-hot (D = 49 · 20 + 4 = 984).
 #[derive(Clone, Copy, Debug, Default)]
@@ -256,6 +286,8 @@ pub enum ObsSpec {
     /// [`Minigrid151`].
     #[default]
     Minigrid151,
+    /// [`Minigrid151Unit`].
+    Minigrid151Unit,
     /// [`MinigridOneHot`].
     MinigridOnehot,
     /// [`StateVector`] of the given dimension.
@@ -267,6 +299,7 @@ impl ObsSpec {
     pub fn build(&self) -> Box<dyn ObsFeatures> {
         match *self {
             ObsSpec::Minigrid151 => Box::new(Minigrid151),
+            ObsSpec::Minigrid151Unit => Box::new(Minigrid151Unit),
             ObsSpec::MinigridOnehot => Box::new(MinigridOneHot),
             ObsSpec::State { dim } => Box::new(StateVector { dim }),
         }
@@ -275,6 +308,11 @@ impl ObsSpec {
     /// Its feature dimension.
     pub fn dim(&self) -> usize {
         self.build().dim()
+    }
+
+    /// Whether it reads MiniGrid observations (image + direction).
+    pub fn is_minigrid(&self) -> bool {
+        !matches!(self, ObsSpec::State { .. })
     }
 }
 
@@ -288,6 +326,24 @@ mod tests {
             im[3 * c..3 * c + 3].copy_from_slice(&f(c));
         }
         im
+    }
+
+    #[test]
+    fn minigrid151_unit_is_the_raw_encoding_scaled_to_unit_range() {
+        let im = image(|c| [(c % 11) as u8, (c % 6) as u8, (c % 3) as u8]);
+        let raw = Minigrid151.minigrid_vec(&[im], &[2]).unwrap();
+        let unit = Minigrid151Unit.minigrid_vec(&[im], &[2]).unwrap();
+        assert_eq!(unit.len(), 151);
+        for i in 0..IMAGE_BYTES {
+            let limit = [10.0, 5.0, 2.0][i % 3];
+            assert!((unit[i] - raw[i] / limit).abs() < 1e-7, "{i}");
+            assert!((0.0..=1.0).contains(&unit[i]));
+        }
+        assert_eq!(&unit[IMAGE_BYTES..], &raw[IMAGE_BYTES..]);
+        assert_eq!(unit.iter().cloned().fold(0f32, f32::max), 1.0);
+        let mut bad = im;
+        bad[1] = 6;
+        assert!(Minigrid151Unit.minigrid_vec(&[bad], &[0]).is_err());
     }
 
     #[test]

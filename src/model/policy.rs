@@ -18,7 +18,7 @@ use super::obs::{ObsFeatures, ObsSpec};
 use super::optim::{FusedAdamW, OptimConfig, ParamGroup};
 use super::params::ParamStore;
 use super::rng::ModelRng;
-use super::skill_decoder::{DecoderSlots, PadMode, SkillDecoder};
+use super::skill_decoder::{mean_run_length, DecoderInput, DecoderSlots, PadMode, SkillDecoder};
 use super::skill_encoder::SkillEncoder;
 use super::{ModelError, Result};
 use crate::data::EpisodeView;
@@ -46,10 +46,14 @@ pub enum Method {
     Lcsd,
     /// The diffusion policy conditioned on the text embedding; no skills.
     LangDiffusion,
-    /// Skill encoder + VQ, no decoder, no reinitialisation, a new skill every `horizon` steps.
-    Lisa,
-    /// `lisa` with code reinitialisation.
-    LisaInit,
+    /// The paper's "diffusion encoder" / Diffusion-LISA ablation: LISA's skill encoder + VQ (no
+    /// decoder, no reinitialisation, a new skill every `horizon` steps) under the diffusion
+    /// policy. Not LISA itself, whose policy is a Decision Transformer. Old name: `lisa`.
+    #[serde(alias = "lisa")]
+    DiffusionLisa,
+    /// `diffusion-lisa` with code reinitialisation. Old name: `lisa-init`.
+    #[serde(alias = "lisa-init")]
+    DiffusionLisaInit,
     /// `lcsd` without reinitialisation.
     LcsdNoReinit,
     /// `lcsd` without the decoder ("Diffusion encoder" + reinitialisation).
@@ -60,8 +64,8 @@ impl Method {
     pub const ALL: [Method; 6] = [
         Method::Lcsd,
         Method::LangDiffusion,
-        Method::Lisa,
-        Method::LisaInit,
+        Method::DiffusionLisa,
+        Method::DiffusionLisaInit,
         Method::LcsdNoReinit,
         Method::LcsdNoDecoder,
     ];
@@ -71,8 +75,8 @@ impl Method {
         match self {
             Method::Lcsd => "lcsd",
             Method::LangDiffusion => "lang-diffusion",
-            Method::Lisa => "lisa",
-            Method::LisaInit => "lisa-init",
+            Method::DiffusionLisa => "diffusion-lisa",
+            Method::DiffusionLisaInit => "diffusion-lisa-init",
             Method::LcsdNoReinit => "lcsd-no-reinit",
             Method::LcsdNoDecoder => "lcsd-no-decoder",
         }
@@ -92,13 +96,13 @@ impl Method {
     pub fn uses_reinit(self) -> bool {
         matches!(
             self,
-            Method::Lcsd | Method::LisaInit | Method::LcsdNoDecoder
+            Method::Lcsd | Method::DiffusionLisaInit | Method::LcsdNoDecoder
         )
     }
 
     /// A skill is chosen every `horizon` steps and held in between (LISA).
     pub fn holds_skills(self) -> bool {
-        matches!(self, Method::Lisa | Method::LisaInit)
+        matches!(self, Method::DiffusionLisa | Method::DiffusionLisaInit)
     }
 }
 
@@ -111,23 +115,62 @@ impl std::fmt::Display for Method {
 impl std::str::FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
+        // The names before the Diffusion-LISA rename still parse (old scripts and checkpoints).
+        let s = match s {
+            "lisa" => "diffusion-lisa",
+            "lisa-init" => "diffusion-lisa-init",
+            other => other,
+        };
         Method::ALL
             .iter()
             .copied()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                format!("unknown method '{s}' (expected one of: lcsd, lang-diffusion, lisa, lisa-init, lcsd-no-reinit, lcsd-no-decoder)")
+                format!("unknown method '{s}' (expected one of: lcsd, lang-diffusion, diffusion-lisa, diffusion-lisa-init, lcsd-no-reinit, lcsd-no-decoder)")
             })
     }
 }
 
+/// How the reconstruction error `q_φ(U(z)) − E(l)` is reduced to the loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReconReduction {
+    /// The paper's squared L2 norm: summed over the embedding's dimensions, averaged over
+    /// trajectories.
+    #[default]
+    Sum,
+    /// Averaged over trajectories and dimensions (PyTorch's `F.mse_loss`; 1/L of `sum`). What
+    /// checkpoints written before this option were trained with.
+    Mean,
+}
+
+/// How the text embedding is scaled where it is a network input (the skill encoder's input,
+/// Lang+Diffusion's condition). The decoder's target is always the raw `E(l)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TextInput {
+    /// Multiplied by √L: a unit-norm embedding then has entries of root-mean-square 1, the
+    /// scale of the (unit-scaled) state features beside it.
+    #[default]
+    Standardised,
+    /// As the encoder gives it (a unit-norm embedding has entries of about 1/√L ≈ 0.05 at
+    /// L = 384). What checkpoints written before this option were trained with.
+    Raw,
+}
+
 /// Every hyper-parameter of the model. Defaults: SPEC.md §3, BabyAI column.
+///
+/// A configuration written by a user gets the defaults below for every key it leaves out. A
+/// configuration stored in a checkpoint goes through [`ModelConfig::from_stored_json`], which
+/// gives the options added after the first release their old behaviour when it does not name
+/// them, so old checkpoints load as they were trained.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
     /// Which preset (decides which parts exist and whether codes are reinitialised).
     pub method: Method,
-    /// Observation features (BabyAI: the 151-value LISA encoding).
+    /// Observation features. **\[decision\]** BabyAI: LISA's 151-value encoding with each channel
+    /// scaled to [0, 1] (`minigrid151-unit`); `minigrid151` is LISA's raw integers.
     pub obs: ObsSpec,
     /// Their dimension; must equal `obs`'s.
     pub state_dim: usize,
@@ -151,7 +194,13 @@ pub struct ModelConfig {
     pub recon_options: usize,
     /// Padding of trajectories with fewer than K runs. **\[decision\]** learned "no skill" vector.
     pub pad: PadMode,
-    /// `lisa`: steps a chosen skill is held (LISA: 10).
+    /// Which runs of a trajectory's skills the decoder reads (the paper: the first K).
+    pub decoder_input: DecoderInput,
+    /// Reduction of the reconstruction error (the paper: squared L2 norm, `sum`).
+    pub recon_reduction: ReconReduction,
+    /// Scale of the text embedding as a network input. **\[decision\]** `standardised`.
+    pub text_input: TextInput,
+    /// `diffusion-lisa`: steps a chosen skill is held (LISA: 10).
     pub horizon: usize,
     /// Sinusoidal timestep features. **\[decision\]** 32.
     pub time_dim: usize,
@@ -192,7 +241,7 @@ impl Default for ModelConfig {
     fn default() -> Self {
         ModelConfig {
             method: Method::Lcsd,
-            obs: ObsSpec::Minigrid151,
+            obs: ObsSpec::Minigrid151Unit,
             state_dim: 151,
             text_dim: 384,
             action: ActionSpec::Discrete { n: 7 },
@@ -204,6 +253,9 @@ impl Default for ModelConfig {
             decoder_hidden: vec![256, 256],
             recon_options: 3,
             pad: PadMode::Learned,
+            decoder_input: DecoderInput::FirstRuns,
+            recon_reduction: ReconReduction::Sum,
+            text_input: TextInput::Standardised,
             horizon: 10,
             time_dim: 32,
             time_hidden: 128,
@@ -292,7 +344,18 @@ impl ModelConfig {
             w_rec: 1.0,
             w_commit: 0.25,
             w_codebook: 1.0,
+            // As the PyTorch reference computes it (F.mse_loss, raw embedding).
+            recon_reduction: ReconReduction::Mean,
+            text_input: TextInput::Raw,
             ..Default::default()
+        }
+    }
+
+    /// The factor the text embedding is multiplied by where it is a network input.
+    pub fn text_input_scale(&self) -> f32 {
+        match self.text_input {
+            TextInput::Raw => 1.0,
+            TextInput::Standardised => (self.text_dim as f32).sqrt(),
         }
     }
 
@@ -321,7 +384,7 @@ impl ModelConfig {
         let a = self;
         let b = other;
         let ema = |c: &ModelConfig| matches!(c.codebook_update, CodebookUpdate::Ema { .. });
-        let checks: [(&'static str, bool); 19] = [
+        let checks: [(&'static str, bool); 21] = [
             ("method", a.method == b.method),
             ("obs", a.obs == b.obs),
             ("state_dim", a.state_dim == b.state_dim),
@@ -334,6 +397,8 @@ impl ModelConfig {
             ("decoder_hidden", a.decoder_hidden == b.decoder_hidden),
             ("recon_options", a.recon_options == b.recon_options),
             ("pad", a.pad == b.pad),
+            ("decoder_input", a.decoder_input == b.decoder_input),
+            ("text_input", a.text_input == b.text_input),
             ("time_dim", a.time_dim == b.time_dim),
             ("time_hidden", a.time_hidden == b.time_hidden),
             ("denoiser_widths", a.denoiser_widths == b.denoiser_widths),
@@ -346,6 +411,38 @@ impl ModelConfig {
             ("beta_schedule", a.beta_schedule == b.beta_schedule),
         ];
         checks.iter().find(|(_, same)| !same).map(|(f, _)| *f)
+    }
+
+    /// Fills in, in a configuration stored by an older version (a JSON object), the values that
+    /// version trained with for the options it did not know: `recon_reduction = "mean"`,
+    /// `text_input = "raw"`, `obs = minigrid151`, no `reinit.until_fraction`.
+    pub fn upgrade_stored(value: &mut serde_json::Value) {
+        let Some(obj) = value.as_object_mut() else {
+            return;
+        };
+        for (key, old) in [
+            ("recon_reduction", serde_json::json!("mean")),
+            ("text_input", serde_json::json!("raw")),
+            ("obs", serde_json::json!({"kind": "minigrid151"})),
+        ] {
+            obj.entry(key).or_insert(old);
+        }
+        if let Some(r) = obj.get_mut("reinit").and_then(|r| r.as_object_mut()) {
+            r.entry("until_fraction").or_insert(serde_json::Value::Null);
+        } else {
+            obj.insert(
+                "reinit".into(),
+                serde_json::json!({"until_fraction": null}),
+            );
+        }
+    }
+
+    /// Parses a configuration stored in a checkpoint (JSON), old versions' included (see
+    /// [`ModelConfig::upgrade_stored`]).
+    pub fn from_stored_json(text: &str) -> std::result::Result<Self, serde_json::Error> {
+        let mut v: serde_json::Value = serde_json::from_str(text)?;
+        Self::upgrade_stored(&mut v);
+        serde_json::from_value(v)
     }
 
     /// Parses a TOML configuration (unknown keys are errors).
@@ -464,7 +561,6 @@ impl ModelConfig {
             ("mi_relative_temperature", self.mi_relative_temperature),
             ("optim.lr_policy", self.optim.lr_policy),
             ("optim.lr_skill", self.optim.lr_skill),
-            ("optim.eps", self.optim.eps),
             ("optim.weight_decay", self.optim.weight_decay),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -473,6 +569,13 @@ impl ModelConfig {
                     format!("must be finite and non-negative, got {v}"),
                 ));
             }
+        }
+        // AdamW divides by sqrt(v) + eps: 0 divides by zero on a parameter whose gradient is 0.
+        if !(self.optim.eps.is_finite() && self.optim.eps > 0.0) {
+            return Err(ModelError::config(
+                "optim.eps",
+                format!("must be finite and positive, got {}", self.optim.eps),
+            ));
         }
         for (field, v) in [
             ("optim.beta1", self.optim.beta1),
@@ -504,6 +607,9 @@ impl ModelConfig {
         {
             return Err(ModelError::config("reinit.every", "must be at least 1"));
         }
+        self.reinit
+            .validate()
+            .map_err(|m| ModelError::config("reinit.until_fraction", m))?;
         if let SamplerSpec::Ddim { steps, eta } = self.sampler {
             if steps == 0 || steps > self.diffusion_steps {
                 return Err(ModelError::config(
@@ -732,15 +838,16 @@ impl Batch {
         out
     }
 
-    /// Row-major `[obs; text]` per step: (B · (S + L)), the skill encoder's input.
-    pub fn encoder_input(&self) -> Vec<f32> {
+    /// Row-major `[obs; text_scale · text]` per step: (B · (S + L)), the skill encoder's input
+    /// (`text_scale`: [`ModelConfig::text_input_scale`]).
+    pub fn encoder_input(&self, text_scale: f32) -> Vec<f32> {
         let (s, l) = (self.state_dim, self.text_dim);
         let mut out = Vec::with_capacity(self.len() * (s + l));
         for (n, w) in self.offsets.windows(2).enumerate() {
             let t = &self.text_host[n * l..(n + 1) * l];
             for i in w[0]..w[1] {
                 out.extend_from_slice(&self.obs_host[i * s..(i + 1) * s]);
-                out.extend_from_slice(t);
+                out.extend(t.iter().map(|v| v * text_scale));
             }
         }
         out
@@ -801,12 +908,14 @@ impl NoiseDraw {
 /// What the skill half of a step produced, for the codebook's bookkeeping and the metrics.
 #[derive(Clone, Debug, Default)]
 pub struct SkillStats {
-    /// Encoder outputs, row-major (rows · d): one row per step, or per anchor for `lisa`.
+    /// Encoder outputs, row-major (rows · d): one row per step, or per anchor for `diffusion-lisa`.
     pub z: Vec<f32>,
     /// The code chosen for each encoder row.
     pub indices: Vec<u32>,
     /// The code in force at each step.
     pub step_indices: Vec<u32>,
+    /// [`mean_run_length`] of `step_indices` over the batch's trajectories.
+    pub mean_run_length: f64,
 }
 
 /// The loss of one batch.
@@ -816,7 +925,7 @@ pub struct Losses {
     pub total: Tensor,
     /// ε-prediction MSE.
     pub ddpm: f32,
-    /// Reconstruction MSE (0 without a decoder).
+    /// Reconstruction loss under [`ModelConfig::recon_reduction`] (0 without a decoder).
     pub recon: f32,
     /// Commitment MSE (0 without skills).
     pub commit: f32,
@@ -842,6 +951,10 @@ pub struct StepReport {
     /// The same with the temperature relative to the codebook's spread
     /// ([`ModelConfig::mi_relative_temperature`]), bits.
     pub mi_relative_bits: f64,
+    /// Mean length of the runs of equal consecutive skills within the batch's trajectories (1:
+    /// the skill switches every step). 0 without skills.
+    #[serde(default)]
+    pub mean_run_length: f64,
     /// Codes reset after this step.
     pub reinit: Vec<ReinitEvent>,
 }
@@ -872,6 +985,8 @@ pub struct Model {
     params: Option<ParamStore>,
     /// The fused training step's threads and buffers, made on first use.
     trainer: Option<FusedTrainer>,
+    /// Optimizer steps the current run plans (for `reinit.until_fraction`).
+    planned_iterations: Option<u64>,
 }
 
 impl Model {
@@ -909,6 +1024,7 @@ impl Model {
                 &cfg.decoder_hidden,
                 cfg.text_dim,
                 cfg.pad,
+                cfg.decoder_input,
                 skill.pp("decoder"),
             )?)
         } else {
@@ -935,6 +1051,7 @@ impl Model {
             schedule: NoiseSchedule::new(cfg.beta_schedule, cfg.diffusion_steps),
             params: None,
             trainer: None,
+            planned_iterations: None,
         })
     }
 
@@ -944,6 +1061,12 @@ impl Model {
         let mut model = Model::new(cfg, store.var_builder())?;
         model.params = Some(store);
         Ok(model)
+    }
+
+    /// Tells the model how many optimizer steps its run plans, so that a reinitialisation
+    /// schedule given as a fraction of the run (`reinit.until_fraction`) knows where it ends.
+    pub fn set_planned_iterations(&mut self, planned: Option<u64>) {
+        self.planned_iterations = planned;
     }
 
     /// The parameter store, when the model was made by [`Model::init`].
@@ -1082,11 +1205,16 @@ impl Model {
             (Some(e), Some(c)) => (e, c),
             _ => {
                 let idx = Tensor::from_vec(batch.step_trajectory(), b, &dev)?;
-                let cond = batch.text.index_select(&idx, 0)?; // (B, L)
+                let scale = self.cfg.text_input_scale() as f64;
+                let cond = (batch.text.index_select(&idx, 0)? * scale)?; // (B, L)
                 return Ok((cond, None, [0.0; 3], SkillStats::default()));
             }
         };
-        let input = Tensor::from_vec(batch.encoder_input(), (b, s + l), &dev)?; // (B, S + L)
+        let input = Tensor::from_vec(
+            batch.encoder_input(self.cfg.text_input_scale()),
+            (b, s + l),
+            &dev,
+        )?; // (B, S + L)
         let hold = self
             .cfg
             .method
@@ -1118,9 +1246,19 @@ impl Model {
         }
         let mut recon_v = 0.0;
         if let Some(dec) = &self.decoder {
-            let slots = DecoderSlots::new(&step_indices, &batch.offsets, c.recon_options);
+            let slots = DecoderSlots::new(
+                &step_indices,
+                &batch.offsets,
+                c.recon_options,
+                c.decoder_input,
+            );
             let pred = dec.forward(&z_q, &slots)?; // (N, L)
-            let recon = mse(&pred, &batch.text)?;
+            let recon = match c.recon_reduction {
+                // ‖q(U(z)) − E(l)‖², averaged over the N trajectories
+                ReconReduction::Sum => ((&pred - &batch.text)?.sqr()?.sum_all()?
+                    / batch.num_trajectories() as f64)?,
+                ReconReduction::Mean => mse(&pred, &batch.text)?,
+            };
             recon_v = scalar(&recon)?;
             skill = (skill + (recon * c.w_rec)?)?;
         }
@@ -1128,6 +1266,7 @@ impl Model {
         let stats = SkillStats {
             z: z.flatten_all()?.to_vec1::<f32>()?,
             indices: vq.indices,
+            mean_run_length: mean_run_length(&step_indices, &batch.offsets),
             step_indices,
         };
         Ok((z_q, Some((skill * c.alpha)?), parts, stats))
@@ -1187,7 +1326,7 @@ impl Model {
         };
         cb.record_usage(&stats.indices);
         cb.ema_update(&stats.z, &stats.indices)?;
-        if Codebook::reinit_due(&rcfg, iteration, epoch) {
+        if Codebook::reinit_due(&rcfg, iteration, epoch, self.planned_iterations) {
             return Ok(cb.reinit(&rcfg, &stats.z, rng)?);
         }
         Ok(Vec::new())
@@ -1203,7 +1342,11 @@ impl Model {
             _ => return Ok(false),
         };
         let (s, l, _) = batch.dims();
-        let input = Tensor::from_vec(batch.encoder_input(), (batch.len(), s + l), &Device::Cpu)?;
+        let input = Tensor::from_vec(
+            batch.encoder_input(self.cfg.text_input_scale()),
+            (batch.len(), s + l),
+            &Device::Cpu,
+        )?;
         let z = enc
             .forward(&input)?
             .detach()
@@ -1291,6 +1434,7 @@ impl Model {
             perplexity,
             mi_bits,
             mi_relative_bits,
+            mean_run_length: l.stats.mean_run_length,
             reinit,
         })
     }
@@ -1374,8 +1518,9 @@ impl Policy {
                 ))
             }
         };
+        let text = (text * self.cfg.text_input_scale() as f64)?;
         let z = enc
-            .forward_parts(obs, text)?
+            .forward_parts(obs, &text)?
             .flatten_all()?
             .to_vec1::<f32>()?;
         let codes = cb.flatten_all()?.to_vec1::<f32>()?;
@@ -1426,7 +1571,10 @@ impl Policy {
         let b = obs.dims()[0];
         let cb = match &self.codebook {
             Some(c) => c,
-            None => return Ok((text.clone(), vec![None; b])),
+            None => {
+                let scale = self.cfg.text_input_scale() as f64;
+                return Ok(((text * scale)?, vec![None; b]));
+            }
         };
         let hold = self.cfg.method.holds_skills();
         let need: Vec<usize> = (0..b)

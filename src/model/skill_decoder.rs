@@ -25,6 +25,25 @@ pub enum PadMode {
     Zero,
 }
 
+/// Which of a trajectory's skill runs the decoder reads (the K "reconstruction options").
+///
+/// The paper's rule is [`DecoderInput::FirstRuns`]. When skills switch almost every step (mean
+/// run length near 1), the first K runs cover only the first K steps of the trajectory; the
+/// alternatives exist for that ablation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecoderInput {
+    /// The first code of each of the first K runs of `U(z)` (the paper).
+    #[default]
+    FirstRuns,
+    /// K runs spread evenly over all R runs of the trajectory (run `⌊j·R/K⌋` for slot j), so
+    /// the options span the whole trajectory; all runs when R ≤ K.
+    EvenRuns,
+    /// The K codes that hold the most steps of the trajectory (ties: earlier first use), each
+    /// read at its first step, in order of first use.
+    MostUsed,
+}
+
 /// `U(z)`: the sequence with runs of equal codes collapsed to their first element.
 pub fn unique_consecutive(codes: &[u32]) -> Vec<u32> {
     let mut out: Vec<u32> = Vec::new();
@@ -52,6 +71,62 @@ pub fn run_starts(codes: &[u32], k: usize) -> Vec<Option<usize>> {
     out
 }
 
+/// Positions (within `codes`) that fill the `k` decoder slots under `mode`; `None` marks a padded
+/// (masked) slot. [`DecoderInput::FirstRuns`] is [`run_starts`].
+pub fn select_positions(codes: &[u32], k: usize, mode: DecoderInput) -> Vec<Option<usize>> {
+    match mode {
+        DecoderInput::FirstRuns => run_starts(codes, k),
+        DecoderInput::EvenRuns => {
+            let starts: Vec<usize> = run_starts(codes, codes.len()).into_iter().flatten().collect();
+            let r = starts.len();
+            let mut out: Vec<Option<usize>> = if r <= k {
+                starts.into_iter().map(Some).collect()
+            } else {
+                (0..k).map(|j| Some(starts[j * r / k])).collect()
+            };
+            out.resize(k, None);
+            out
+        }
+        DecoderInput::MostUsed => {
+            // (steps, first position) per distinct code.
+            let mut seen: Vec<(u32, usize, usize)> = Vec::new();
+            for (i, &c) in codes.iter().enumerate() {
+                match seen.iter_mut().find(|e| e.0 == c) {
+                    Some(e) => e.1 += 1,
+                    None => seen.push((c, 1, i)),
+                }
+            }
+            seen.sort_by(|a, b| b.1.cmp(&a.1).then(a.2.cmp(&b.2)));
+            seen.truncate(k);
+            seen.sort_by_key(|e| e.2);
+            let mut out: Vec<Option<usize>> = seen.into_iter().map(|e| Some(e.2)).collect();
+            out.resize(k, None);
+            out
+        }
+    }
+}
+
+/// Mean length of the runs of equal consecutive codes, over trajectories `offsets[n]..
+/// offsets[n+1]` of `indices` (a run never continues across a boundary): steps / runs. 0 for
+/// no steps.
+pub fn mean_run_length(indices: &[u32], offsets: &[usize]) -> f64 {
+    let mut runs = 0usize;
+    for w in offsets.windows(2) {
+        let seq = &indices[w[0]..w[1]];
+        runs += seq
+            .iter()
+            .enumerate()
+            .filter(|&(i, &c)| i == 0 || seq[i - 1] != c)
+            .count();
+    }
+    let steps = offsets.last().copied().unwrap_or(0) - offsets.first().copied().unwrap_or(0);
+    if runs == 0 {
+        0.0
+    } else {
+        steps as f64 / runs as f64
+    }
+}
+
 /// The decoder's input layout for a batch: for each trajectory and slot, the row of `z_q` it
 /// reads (`pad_row` for a masked slot), and the mask itself.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,14 +138,15 @@ pub struct DecoderSlots {
 }
 
 impl DecoderSlots {
-    /// Slots for trajectories `offsets[n]..offsets[n+1]` of the per-step `indices` (B rows).
-    pub fn new(indices: &[u32], offsets: &[usize], k: usize) -> Self {
+    /// Slots for trajectories `offsets[n]..offsets[n+1]` of the per-step `indices` (B rows),
+    /// chosen by `mode`.
+    pub fn new(indices: &[u32], offsets: &[usize], k: usize, mode: DecoderInput) -> Self {
         let pad_row = indices.len() as u32;
         let n = offsets.len().saturating_sub(1);
         let mut rows = Vec::with_capacity(n * k);
         let mut mask = Vec::with_capacity(n * k);
         for w in offsets.windows(2) {
-            for s in run_starts(&indices[w[0]..w[1]], k) {
+            for s in select_positions(&indices[w[0]..w[1]], k, mode) {
                 match s {
                     Some(i) => {
                         rows.push((w[0] + i) as u32);
@@ -95,6 +171,8 @@ pub struct SkillDecoder {
     pub no_skill: Tensor,
     pub options: usize,
     pub skill_dim: usize,
+    /// Which runs fill the slots.
+    pub input: DecoderInput,
 }
 
 impl SkillDecoder {
@@ -105,6 +183,7 @@ impl SkillDecoder {
         hidden: &[usize],
         text_dim: usize,
         pad: PadMode,
+        input: DecoderInput,
         vb: VarBuilder,
     ) -> Result<Self> {
         let mut widths = vec![options * skill_dim];
@@ -127,6 +206,7 @@ impl SkillDecoder {
             no_skill,
             options,
             skill_dim,
+            input,
         })
     }
 
@@ -147,7 +227,8 @@ impl SkillDecoder {
     }
 
     /// The decoder's reconstruction for skill sequences given as code indices (one sequence per
-    /// row of the result): `U`, first K, code vectors from `codebook` (M, d) -> (N, text_dim).
+    /// row of the result): the slots of [`select_positions`] (the paper: `U`, first K), code
+    /// vectors from `codebook` (M, d) -> (N, text_dim).
     pub fn reconstruct(&self, codebook: &Tensor, sequences: &[Vec<u32>]) -> Result<Tensor> {
         let m = codebook.dims()[0] as u32;
         let table = Tensor::cat(&[codebook, &self.no_skill.unsqueeze(0)?], 0)?; // (M + 1, d)
@@ -156,9 +237,8 @@ impl SkillDecoder {
             if let Some(&bad) = seq.iter().find(|&&c| c >= m) {
                 candle_core::bail!("skill index {bad} out of range (codebook has {m} codes)");
             }
-            let u = unique_consecutive(seq);
-            for j in 0..self.options {
-                rows.push(u.get(j).copied().unwrap_or(m));
+            for p in select_positions(seq, self.options, self.input) {
+                rows.push(p.map_or(m, |i| seq[i]));
             }
         }
         self.decode_rows(&table, &rows)
@@ -171,6 +251,7 @@ impl SkillDecoder {
             no_skill: self.no_skill.copy()?.detach(),
             options: self.options,
             skill_dim: self.skill_dim,
+            input: self.input,
         })
     }
 }
@@ -199,9 +280,41 @@ mod tests {
     fn slots_follow_trajectories() {
         // two trajectories: [4 4 7] and [7 7 7 2 2 9 1]
         let idx = [4, 4, 7, 7, 7, 7, 2, 2, 9, 1];
-        let s = DecoderSlots::new(&idx, &[0, 3, 10], 3);
+        let s = DecoderSlots::new(&idx, &[0, 3, 10], 3, DecoderInput::FirstRuns);
         // a run does not continue across the trajectory boundary: traj 1 starts fresh at row 3
         assert_eq!(s.rows, vec![0, 2, 10, 3, 6, 8]);
         assert_eq!(s.mask, vec![true, true, false, true, true, true]);
+    }
+
+    #[test]
+    fn alternative_slot_rules() {
+        // runs: 1 1 | 2 | 3 3 3 3 | 1 | 4 4 | 5   (6 runs, starts 0 2 3 7 8 10)
+        let seq = [1, 1, 2, 3, 3, 3, 3, 1, 4, 4, 5];
+        let even = select_positions(&seq, 3, DecoderInput::EvenRuns);
+        // runs 0, 2, 4 of 6
+        assert_eq!(even, vec![Some(0), Some(3), Some(8)]);
+        assert_eq!(
+            select_positions(&[7, 7, 8], 3, DecoderInput::EvenRuns),
+            vec![Some(0), Some(2), None]
+        );
+        // most used: 3 (4 steps), 1 (3 steps), then 4 (2 steps); in order of first use
+        let most = select_positions(&seq, 3, DecoderInput::MostUsed);
+        assert_eq!(most, vec![Some(0), Some(3), Some(8)]);
+        assert_eq!(
+            select_positions(&seq, 3, DecoderInput::FirstRuns),
+            vec![Some(0), Some(2), Some(3)]
+        );
+        assert_eq!(
+            select_positions(&[], 2, DecoderInput::MostUsed),
+            vec![None, None]
+        );
+    }
+
+    #[test]
+    fn run_length_counts_per_trajectory() {
+        // [4 4 7] has 2 runs; [7 7 7 2 2 9 1] has 4: 10 steps / 6 runs
+        let idx = [4, 4, 7, 7, 7, 7, 2, 2, 9, 1];
+        assert!((mean_run_length(&idx, &[0, 3, 10]) - 10.0 / 6.0).abs() < 1e-12);
+        assert_eq!(mean_run_length(&[], &[0]), 0.0);
     }
 }

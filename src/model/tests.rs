@@ -253,11 +253,28 @@ fn reinit_edge_cases_and_modes() -> R {
     let mut cb = reinit_setup(&[0, 0, 5], &codes, dim);
     assert!(cb.reinit(&ncfg, &[1.0, 1.0], &mut rng)?.is_empty());
     // schedule
-    assert!(Codebook::reinit_due(&cfg, 50, 0));
-    assert!(!Codebook::reinit_due(&cfg, 49, 0));
-    assert!(!Codebook::reinit_due(&cfg, 50, 200));
-    assert!(!Codebook::reinit_due(&cfg, 0, 0));
-    assert!(!Codebook::reinit_due(&ncfg, 50, 0));
+    assert!(Codebook::reinit_due(&cfg, 50, 0, None));
+    assert!(!Codebook::reinit_due(&cfg, 49, 0, None));
+    assert!(!Codebook::reinit_due(&cfg, 50, 200, None));
+    assert!(!Codebook::reinit_due(&cfg, 0, 0, None));
+    assert!(!Codebook::reinit_due(&ncfg, 50, 0, None));
+    // The paper's end: the first 200 of 1500 iterations (fraction 0.1333 of the plan).
+    assert_eq!(cfg.last_iteration(Some(1500)), Some(200));
+    assert!(Codebook::reinit_due(&cfg, 200, 0, Some(1500)));
+    assert!(!Codebook::reinit_due(&cfg, 250, 0, Some(1500)));
+    let icfg = ReinitConfig {
+        until_iteration: Some(100),
+        ..cfg.clone()
+    };
+    assert_eq!(icfg.last_iteration(Some(1500)), Some(100));
+    assert_eq!(icfg.last_iteration(None), Some(100));
+    assert!(!Codebook::reinit_due(&icfg, 150, 0, None));
+    assert!(ReinitConfig {
+        until_fraction: Some(1.5),
+        ..cfg.clone()
+    }
+    .validate()
+    .is_err());
     Ok(())
 }
 
@@ -411,7 +428,7 @@ fn decoder_gradient_reaches_the_encoder() -> R {
 
 #[test]
 fn lisa_holds_skills_for_horizon_steps() -> R {
-    let cfg = tiny_config(Method::Lisa);
+    let cfg = tiny_config(Method::DiffusionLisa);
     let model = Model::init(&cfg, 0)?;
     let batch = tiny_batch(&cfg, 2);
     let l = model.loss(&batch, &mut ModelRng::new(0))?;
@@ -576,7 +593,7 @@ fn bad_configs_and_batches_are_errors() -> R {
     let c = ModelConfig::from_toml("method = \"lisa\"\nnum_codes = 30\n[reinit]\nevery = 7\n")?;
     assert_eq!(
         (c.method, c.num_codes, c.reinit.every),
-        (Method::Lisa, 30, 7)
+        (Method::DiffusionLisa, 30, 7)
     );
     let s = toml::to_string(&ModelConfig::reference_workload())?;
     assert_eq!(
@@ -613,5 +630,99 @@ fn bad_configs_and_batches_are_errors() -> R {
         model.loss(&wrong, &mut ModelRng::new(0)),
         Err(ModelError::Batch(_))
     ));
+    Ok(())
+}
+
+/// Issue 9: the reconstruction loss is the paper's squared L2 norm (sum over the embedding,
+/// mean over trajectories) by default; `mean` divides it by L. Checked against a hand
+/// computation from the decoder's own output, on the candle path and the fused path.
+#[test]
+fn reconstruction_reduction_matches_a_hand_computation() -> R {
+    use super::fused::FusedTrainer;
+    use super::policy::ReconReduction;
+    use super::skill_decoder::DecoderSlots;
+    for reduction in [ReconReduction::Sum, ReconReduction::Mean] {
+        let mut cfg = tiny_config(Method::Lcsd);
+        cfg.recon_reduction = reduction;
+        let model = Model::init(&cfg, 4)?;
+        let batch = tiny_batch(&cfg, 8);
+        let mut rng = ModelRng::new(3);
+        let draw = NoiseDraw::draw(&mut rng, batch.len(), 3, cfg.diffusion_steps);
+        let losses = model.loss_with(&batch, &draw)?;
+        // By hand: the decoder's prediction for each trajectory from the chosen codes.
+        let idx = &losses.stats.step_indices;
+        let slots = DecoderSlots::new(idx, &batch.offsets, cfg.recon_options, cfg.decoder_input);
+        let codes = model.codebook.as_ref().unwrap().codes()?;
+        let d = cfg.skill_dim;
+        let mut z_q = Vec::new();
+        for &k in idx {
+            z_q.extend_from_slice(&codes[k as usize * d..(k as usize + 1) * d]);
+        }
+        let z_q = Tensor::from_vec(z_q, (batch.len(), d), &Device::Cpu)?;
+        let pred = model
+            .decoder
+            .as_ref()
+            .unwrap()
+            .forward(&z_q, &slots)?
+            .to_vec2::<f32>()?;
+        let (_, text, _) = batch.host();
+        let l = cfg.text_dim;
+        let n = batch.num_trajectories();
+        let mut sq = 0f64;
+        for (i, row) in pred.iter().enumerate() {
+            for (j, &p) in row.iter().enumerate() {
+                let e = p as f64 - text[i * l + j] as f64;
+                sq += e * e;
+            }
+        }
+        let want = match reduction {
+            ReconReduction::Sum => sq / n as f64,
+            ReconReduction::Mean => sq / (n * l) as f64,
+        };
+        assert!(
+            (losses.recon as f64 - want).abs() < 1e-5 * want.max(1.0),
+            "{reduction:?}: {} vs {want}",
+            losses.recon
+        );
+        let fused = FusedTrainer::new(1).grads(&model, &batch, &draw)?;
+        assert!(
+            (fused.recon as f64 - want).abs() < 1e-5 * want.max(1.0),
+            "fused {reduction:?}: {} vs {want}",
+            fused.recon
+        );
+    }
+    Ok(())
+}
+
+/// Options added for issue 9 keep old checkpoints' behaviour when a stored configuration does
+/// not name them, while new configurations get the paper's defaults.
+#[test]
+fn configurations_without_the_new_keys_keep_the_old_behaviour() -> R {
+    use super::policy::{ReconReduction, TextInput};
+    // A configuration as the first version stored it: none of the new keys.
+    let mut v = serde_json::to_value(ModelConfig::default())?;
+    let o = v.as_object_mut().unwrap();
+    for k in ["recon_reduction", "text_input", "obs", "decoder_input"] {
+        o.remove(k);
+    }
+    o["reinit"].as_object_mut().unwrap().remove("until_fraction");
+    o["reinit"].as_object_mut().unwrap().remove("until_iteration");
+    let old = ModelConfig::from_stored_json(&v.to_string())?;
+    assert_eq!(old.recon_reduction, ReconReduction::Mean);
+    assert_eq!(old.text_input, TextInput::Raw);
+    assert_eq!(old.obs, ObsSpec::Minigrid151);
+    assert_eq!(old.reinit.until_fraction, None);
+    // A user's TOML that leaves them out gets the new defaults.
+    let user = ModelConfig::from_toml("method = \"lcsd\"\n")?;
+    assert_eq!(user.recon_reduction, ReconReduction::Sum);
+    assert_eq!(user.obs, ObsSpec::Minigrid151Unit);
+    let new = ModelConfig::default();
+    assert_eq!(new.recon_reduction, ReconReduction::Sum);
+    assert_eq!(new.text_input, TextInput::Standardised);
+    assert_eq!(new.obs, ObsSpec::Minigrid151Unit);
+    assert_eq!(new.text_input_scale(), (384f32).sqrt());
+    // A new configuration printed and read back keeps every new value.
+    let back = ModelConfig::from_toml(&toml::to_string(&new)?)?;
+    assert_eq!(back, new);
     Ok(())
 }

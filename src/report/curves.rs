@@ -440,7 +440,7 @@ fn draw_panel(
     )?;
     text(
         root,
-        "iteration",
+        p.x_label.as_deref().unwrap_or("iteration"),
         ((x0 + w / 2) * k, (y0 + h + 40) * k),
         AXIS * kf,
         false,
@@ -680,6 +680,7 @@ pub fn run_curves(run_dirs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> 
             .collect();
         if !curves.is_empty() {
             panels.push(CurvePanel {
+                x_label: None,
                 title,
                 y_label,
                 log_y,

@@ -120,6 +120,7 @@ pub fn read_matrix_json(path: &Path) -> Result<Heatmap, ReportError> {
     let rows = m
         .rows
         .unwrap_or_else(|| (0..m.values.len()).map(|i| format!("z{i}")).collect());
+    check_matrix_shape(path, "rows", &rows, &m.cols, &m.values)?;
     Ok(Heatmap {
         title: m.title.unwrap_or_default(),
         row_label: m.row_label.unwrap_or_else(|| "skill code".into()),
@@ -129,6 +130,46 @@ pub fn read_matrix_json(path: &Path) -> Result<Heatmap, ReportError> {
         values: m.values,
         value_label: m.value_label.unwrap_or_else(|| "count".into()),
     })
+}
+
+/// Checks that `values` is a `rows.len()` by `cols.len()` matrix of finite numbers; `what` names
+/// the row labels' field in the message.
+fn check_matrix_shape(
+    path: &Path,
+    what: &str,
+    rows: &[String],
+    cols: &[String],
+    values: &[Vec<f64>],
+) -> Result<(), ReportError> {
+    if rows.len() != values.len() {
+        return Err(parse_err(
+            path,
+            format!(
+                "\"{what}\" has {} labels but \"values\" has {} rows",
+                rows.len(),
+                values.len()
+            ),
+        ));
+    }
+    for (i, r) in values.iter().enumerate() {
+        if r.len() != cols.len() {
+            return Err(parse_err(
+                path,
+                format!(
+                    "\"values\" row {i} has {} values for {} column labels (\"cols\")",
+                    r.len(),
+                    cols.len()
+                ),
+            ));
+        }
+        if let Some(j) = r.iter().position(|v| !v.is_finite()) {
+            return Err(parse_err(
+                path,
+                format!("\"values\"[{i}][{j}] is not a finite number"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[derive(Deserialize)]

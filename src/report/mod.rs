@@ -30,6 +30,7 @@ mod codebook;
 mod curves;
 mod heatmap;
 pub mod input;
+pub mod snapshots;
 mod render;
 
 pub use codebook::{codebook_dimensions, codebook_png, codebook_png_bytes};
@@ -90,6 +91,9 @@ pub struct CurvePanel {
     /// Logarithmic y axis (non-positive points are then skipped).
     pub log_y: bool,
     pub curves: Vec<Curve>,
+    /// The x axis's label (default "iteration").
+    #[serde(default)]
+    pub x_label: Option<String>,
 }
 
 /// Why a report could not be made.

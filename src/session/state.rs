@@ -1686,7 +1686,7 @@ pub(crate) fn load_checkpoint_dir(path: &Path) -> R<LoadedCheckpoint> {
         ));
     }
     match (&cfg.obs, &cfg.action) {
-        (ObsSpec::Minigrid151 | ObsSpec::MinigridOnehot, ActionSpec::Discrete { n: 7 }) => {}
+        (ObsSpec::Minigrid151 | ObsSpec::Minigrid151Unit | ObsSpec::MinigridOnehot, ActionSpec::Discrete { n: 7 }) => {}
         (ObsSpec::State { dim }, _) => {
             return fail(format!(
                 "{}: the checkpoint reads a {dim}-d continuous state (LORel/CALVIN-style), but the explorer runs BabyAI, whose observations are MiniGrid views",

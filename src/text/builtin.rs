@@ -211,6 +211,10 @@ impl TextEncoder for HashEncoder {
         self.fingerprint.clone()
     }
 
+    fn worth_caching(&self) -> bool {
+        false
+    }
+
     fn encode_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, TextError> {
         Ok(texts.iter().map(|t| self.embed(t)).collect())
     }

@@ -1,6 +1,14 @@
-//! A thread-safe cache that encodes each distinct instruction once.
+//! A thread-safe cache that encodes each distinct instruction once, optionally backed by a file
+//! per encoder so that a pretrained encoder embeds a dataset's instructions once across runs
+//! (training, every evaluation, the experiment's cells).
+//!
+//! The file, `DIR/<encoder fingerprint>.safetensors`, holds one tensor `vectors` (N, dim) and in
+//! its metadata the N texts as a JSON array and the fingerprint. It is only a cache: a file that
+//! cannot be read or belongs to another encoder is ignored with a warning and rewritten, and it
+//! is replaced atomically (temporary file, then rename), so a crash never leaves a torn one.
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, RwLock};
 
 use candle_core::{Device, Tensor};
@@ -28,6 +36,124 @@ pub struct EmbeddingCache {
     encoder: Arc<dyn TextEncoder>,
     table: RwLock<Table>,
     encoding: Mutex<()>,
+    /// The on-disk store, when persistent: its file and the embeddings it holds.
+    disk: Option<Mutex<DiskStore>>,
+}
+
+struct DiskStore {
+    path: PathBuf,
+    vectors: HashMap<String, Arc<[f32]>>,
+    /// Texts in file order (the order they are written back).
+    order: Vec<String>,
+    /// Texts added since the file was last written.
+    dirty: usize,
+}
+
+/// New texts after which the file is rewritten at once; fewer wait for the cache's drop (so an
+/// evaluation that meets one new instruction per episode does not rewrite the file each time).
+const DISK_FLUSH_EVERY: usize = 256;
+
+const DISK_FORMAT: &str = "lcsd-embedding-cache";
+
+/// Where persistent embedding caches live: `$LCSD_CACHE_DIR/embeddings` when that variable is
+/// set (an empty value turns the disk cache off), else `$HOME/.cache/lcsd/embeddings`.
+pub fn default_cache_dir() -> Option<PathBuf> {
+    match std::env::var_os("LCSD_CACHE_DIR") {
+        Some(v) if v.is_empty() => None,
+        Some(v) => Some(PathBuf::from(v).join("embeddings")),
+        None => std::env::var_os("HOME")
+            .filter(|h| !h.is_empty())
+            .map(|h| PathBuf::from(h).join(".cache/lcsd/embeddings")),
+    }
+}
+
+fn read_disk(path: &Path, fingerprint: &str, dim: usize) -> Result<DiskStore, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| e.to_string())?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(DISK_FORMAT)
+        || meta.get("fingerprint").map(String::as_str) != Some(fingerprint)
+    {
+        return Err("not an embedding cache of this encoder".into());
+    }
+    let texts: Vec<String> = serde_json::from_str(meta.get("texts").map_or("", |s| s.as_str()))
+        .map_err(|e| format!("texts: {e}"))?;
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| e.to_string())?;
+    let v = st.tensor("vectors").map_err(|e| e.to_string())?;
+    if v.dtype() != safetensors::Dtype::F32 || v.shape() != [texts.len(), dim] {
+        return Err(format!(
+            "vectors of shape {:?} for {} texts of dimension {dim}",
+            v.shape(),
+            texts.len()
+        ));
+    }
+    let data: Vec<f32> = v
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if data.iter().any(|x| !x.is_finite()) {
+        return Err("non-finite values".into());
+    }
+    let mut vectors = HashMap::with_capacity(texts.len());
+    for (t, row) in texts.iter().zip(data.chunks_exact(dim.max(1))) {
+        vectors.insert(t.clone(), Arc::from(row));
+    }
+    Ok(DiskStore {
+        path: path.to_path_buf(),
+        vectors,
+        order: texts,
+        dirty: 0,
+    })
+}
+
+impl DiskStore {
+    /// Writes the file if anything is new, warning (not failing) when it cannot.
+    fn flush(&mut self, fingerprint: &str, dim: usize) {
+        if self.dirty == 0 {
+            return;
+        }
+        match self.write(fingerprint, dim) {
+            Ok(()) => self.dirty = 0,
+            Err(e) => eprintln!(
+                "warning: could not update the embedding cache {}: {e}",
+                self.path.display()
+            ),
+        }
+    }
+
+    fn write(&self, fingerprint: &str, dim: usize) -> std::io::Result<()> {
+        let mut flat: Vec<u8> = Vec::with_capacity(self.order.len() * dim * 4);
+        for t in &self.order {
+            for x in self.vectors[t].iter() {
+                flat.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        let view = safetensors::tensor::TensorView::new(
+            safetensors::Dtype::F32,
+            vec![self.order.len(), dim],
+            &flat,
+        )
+        .map_err(|e| std::io::Error::other(e.to_string()))?;
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), DISK_FORMAT.to_string());
+        meta.insert("fingerprint".to_string(), fingerprint.to_string());
+        meta.insert(
+            "texts".to_string(),
+            serde_json::to_string(&self.order).map_err(std::io::Error::other)?,
+        );
+        let bytes = safetensors::tensor::serialize([("vectors", view)], Some(meta))
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        if let Some(dir) = self.path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        let tmp = self
+            .path
+            .with_extension(format!("tmp.{}", std::process::id()));
+        std::fs::write(&tmp, &bytes)?;
+        std::fs::rename(&tmp, &self.path)
+    }
 }
 
 impl EmbeddingCache {
@@ -37,7 +163,61 @@ impl EmbeddingCache {
             encoder,
             table: RwLock::new(Table::default()),
             encoding: Mutex::new(()),
+            disk: None,
         }
+    }
+
+    /// A cache over `encoder` that also keeps its embeddings in `dir` (see the module docs),
+    /// when `dir` is given and the encoder is [worth caching](TextEncoder::worth_caching).
+    pub fn persistent(encoder: Arc<dyn TextEncoder>, dir: Option<&Path>) -> Self {
+        let mut c = Self::new(encoder);
+        let Some(dir) = dir.filter(|_| c.encoder.worth_caching()) else {
+            return c;
+        };
+        let fp = c.encoder.fingerprint();
+        let path = dir.join(format!("{}.safetensors", &fp[..fp.len().min(32)]));
+        let store = if path.exists() {
+            match read_disk(&path, &fp, c.encoder.dim()) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!(
+                        "warning: ignoring the embedding cache {}: {e}; it will be rewritten",
+                        path.display()
+                    );
+                    DiskStore {
+                        path,
+                        vectors: HashMap::new(),
+                        order: Vec::new(),
+                        dirty: 0,
+                    }
+                }
+            }
+        } else {
+            DiskStore {
+                path,
+                vectors: HashMap::new(),
+                order: Vec::new(),
+                dirty: 0,
+            }
+        };
+        c.disk = Some(Mutex::new(store));
+        c
+    }
+
+    /// Writes new embeddings to the on-disk store now (also done when the cache is dropped).
+    pub fn flush(&self) {
+        if let Some(d) = &self.disk {
+            d.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .flush(&self.encoder.fingerprint(), self.encoder.dim());
+        }
+    }
+
+    /// The file of the on-disk store, when persistent.
+    pub fn disk_path(&self) -> Option<PathBuf> {
+        self.disk
+            .as_ref()
+            .map(|d| d.lock().unwrap_or_else(|e| e.into_inner()).path.clone())
     }
 
     /// A cache over a boxed encoder (as returned by [`super::load_encoder`]).
@@ -97,6 +277,31 @@ impl EmbeddingCache {
                 .filter(|t| !table.index.contains_key(*t) && seen.insert(*t))
                 .collect()
         };
+        // Texts the disk store already holds need no encoding.
+        let mut disk = self
+            .disk
+            .as_ref()
+            .map(|d| d.lock().unwrap_or_else(|e| e.into_inner()));
+        let missing: Vec<&str> = match &disk {
+            Some(store) => {
+                let mut table = self.table.write().unwrap_or_else(|e| e.into_inner());
+                let mut rest = Vec::new();
+                for t in missing {
+                    match store.vectors.get(t) {
+                        Some(v) => {
+                            let i = table.texts.len();
+                            table.index.insert(t.to_string(), i);
+                            table.texts.push(t.to_string());
+                            table.vectors.push(v.clone());
+                        }
+                        None => rest.push(t),
+                    }
+                }
+                rest
+            }
+            None => missing,
+        };
+        let encoded_new = !missing.is_empty();
         for chunk in missing.chunks(ENCODE_CHUNK) {
             let vectors = self.encoder.encode_batch(chunk)?;
             let dim = self.encoder.dim();
@@ -113,11 +318,23 @@ impl EmbeddingCache {
             let mut table = self.table.write().unwrap_or_else(|e| e.into_inner());
             for (text, v) in chunk.iter().zip(vectors) {
                 let i = table.texts.len();
+                let v: Arc<[f32]> = Arc::from(v);
                 table.index.insert(text.to_string(), i);
                 table.texts.push(text.to_string());
-                table.vectors.push(Arc::from(v));
+                table.vectors.push(v.clone());
+                if let Some(store) = disk.as_mut() {
+                    store.order.push(text.to_string());
+                    store.vectors.insert(text.to_string(), v);
+                    store.dirty += 1;
+                }
             }
         }
+        if let (Some(store), true) = (disk.as_mut(), encoded_new) {
+            if store.dirty >= DISK_FLUSH_EVERY {
+                store.flush(&self.encoder.fingerprint(), self.encoder.dim());
+            }
+        }
+        drop(disk);
         self.lookup(texts).ok_or_else(|| TextError::Encoder {
             name: self.encoder.name().to_string(),
             reason: "embedding cache lost an entry".to_string(),
@@ -166,5 +383,11 @@ impl EmbeddingCache {
 
     fn read(&self) -> std::sync::RwLockReadGuard<'_, Table> {
         self.table.read().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl Drop for EmbeddingCache {
+    fn drop(&mut self) {
+        self.flush();
     }
 }

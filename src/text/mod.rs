@@ -78,7 +78,7 @@ use std::path::{Path, PathBuf};
 
 pub use bert::{BertEncoder, Pooling};
 pub use builtin::{HashEncoder, HashEncoderConfig};
-pub use cache::EmbeddingCache;
+pub use cache::{default_cache_dir, EmbeddingCache};
 pub use clip::ClipTextEncoder;
 
 /// Errors of text encoders. Loading errors name the file concerned and the problem.
@@ -151,6 +151,11 @@ pub trait TextEncoder: Send + Sync {
     fn fingerprint(&self) -> String;
     /// Encodes each text to a unit-norm vector of `dim()` values, in order.
     fn encode_batch(&self, texts: &[&str]) -> Result<Vec<Vec<f32>>, TextError>;
+    /// Whether embeddings are worth keeping on disk between runs ([`EmbeddingCache::persistent`]):
+    /// true for pretrained networks; the built-in hashed encoder is cheaper to recompute.
+    fn worth_caching(&self) -> bool {
+        true
+    }
     /// Encodes one text.
     fn encode(&self, text: &str) -> Result<Vec<f32>, TextError> {
         let mut out = self.encode_batch(&[text])?;

@@ -1446,3 +1446,38 @@ fn minilm_matches_sentence_transformers() {
         e.fingerprint()
     );
 }
+
+/// Issue 9: a pretrained encoder's embeddings are computed once per dataset across runs: a
+/// second persistent cache over the same directory encodes nothing it already stored, gives
+/// bit-identical vectors, and a damaged cache file is ignored (with a warning) and rewritten.
+#[test]
+fn persistent_cache_encodes_once_across_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let texts = ["go to the red ball", "open the door", "pick up a key"];
+    let first = counting(16);
+    let a = EmbeddingCache::persistent(first.clone(), Some(dir.path()));
+    let va: Vec<Vec<f32>> = texts.iter().map(|t| a.get(t).unwrap().to_vec()).collect();
+    assert_eq!(first.texts.load(Ordering::SeqCst), 3);
+    let path = a.disk_path().unwrap();
+    drop(a); // flushes
+    assert!(path.exists());
+
+    let second = counting(16);
+    let b = EmbeddingCache::persistent(second.clone(), Some(dir.path()));
+    let vb: Vec<Vec<f32>> = texts.iter().map(|t| b.get(t).unwrap().to_vec()).collect();
+    assert_eq!(second.texts.load(Ordering::SeqCst), 0, "re-encoded stored texts");
+    assert_eq!(va, vb);
+    b.get("go to the blue box").unwrap();
+    assert_eq!(second.texts.load(Ordering::SeqCst), 1);
+    drop(b);
+
+    std::fs::write(&path, b"not a cache").unwrap();
+    let third = counting(16);
+    let c = EmbeddingCache::persistent(third.clone(), Some(dir.path()));
+    assert_eq!(c.get(texts[0]).unwrap().to_vec(), va[0]);
+    assert_eq!(third.texts.load(Ordering::SeqCst), 1);
+    drop(c);
+    // The built-in encoder is not worth a file.
+    let d = EmbeddingCache::persistent(Arc::new(HashEncoder::new(8)), Some(dir.path()));
+    assert!(d.disk_path().is_none());
+}

@@ -1,11 +1,15 @@
 //! Trajectory batches for training. The skill decoder needs whole trajectories (it reads the
-//! first K unique consecutive skills of each), so batches are made of trajectories, not of
-//! independent transitions, with a cap on the number of transitions per batch.
+//! skill runs of each), so batches are made of whole trajectories, never cut, in one of two
+//! units ([`BatchLimit`]):
 //!
-//! Each epoch shuffles the episodes with a seeded permutation and packs them greedily, in that
-//! order, into batches of at most `max_transitions` steps. An episode longer than the cap is cut to
-//! its first `max_transitions` steps: the decoder's reconstruction options come from the start of
-//! the trajectory, so the cut keeps what the skill loss sees.
+//! * **transitions**: trajectories are packed greedily, in a seeded random order, into batches of
+//!   at most N steps; a trajectory longer than N goes into a batch of its own, whole (so a
+//!   500-step BossLevel demonstration is trained end to end, and its decoder sees all of its
+//!   skill runs);
+//! * **trajectories**: N whole trajectories per batch, as the paper and LISA count a batch
+//!   (LISA's `full_traj` loader); the last batch of an epoch holds the remainder.
+//!
+//! Each epoch shuffles the episodes with a seeded permutation.
 
 use crate::env::rng::NpRng;
 
@@ -29,23 +33,46 @@ impl TrajBatch {
     }
 }
 
+/// What bounds a batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BatchLimit {
+    /// At most this many transitions (a longer trajectory alone).
+    Transitions(usize),
+    /// This many whole trajectories.
+    Trajectories(usize),
+}
+
 /// Packs episodes (given by their lengths) into trajectory batches, epoch by epoch.
 #[derive(Clone, Debug)]
 pub struct TrajBatcher {
     lengths: Vec<usize>,
-    max_transitions: usize,
+    limit: BatchLimit,
     seed: u64,
 }
 
 impl TrajBatcher {
-    /// `lengths[i]` is the number of steps of episode `i`; empty episodes are skipped.
-    /// `max_transitions` must be at least 1.
+    /// `lengths[i]` is the number of steps of episode `i`; empty episodes are skipped. Batches of
+    /// at most `max_transitions` steps (at least 1).
     pub fn new(lengths: Vec<usize>, max_transitions: usize, seed: u64) -> TrajBatcher {
+        Self::with_limit(lengths, BatchLimit::Transitions(max_transitions), seed)
+    }
+
+    /// Batches bounded by `limit` (a limit of 0 counts as 1).
+    pub fn with_limit(lengths: Vec<usize>, limit: BatchLimit, seed: u64) -> TrajBatcher {
+        let limit = match limit {
+            BatchLimit::Transitions(n) => BatchLimit::Transitions(n.max(1)),
+            BatchLimit::Trajectories(n) => BatchLimit::Trajectories(n.max(1)),
+        };
         TrajBatcher {
             lengths,
-            max_transitions: max_transitions.max(1),
+            limit,
             seed,
         }
+    }
+
+    /// The limit in force.
+    pub fn limit(&self) -> BatchLimit {
+        self.limit
     }
 
     /// The batches of epoch `epoch` (deterministic in `seed` and `epoch`).
@@ -63,8 +90,12 @@ impl TrajBatcher {
         let mut cur = TrajBatch::default();
         let mut n = 0;
         for i in order {
-            let steps = self.lengths[i].min(self.max_transitions);
-            if n + steps > self.max_transitions && !cur.trajs.is_empty() {
+            let steps = self.lengths[i];
+            let full = match self.limit {
+                BatchLimit::Transitions(cap) => n + steps > cap,
+                BatchLimit::Trajectories(k) => cur.trajs.len() >= k,
+            };
+            if full && !cur.trajs.is_empty() {
                 out.push(std::mem::take(&mut cur));
                 n = 0;
             }
@@ -77,12 +108,9 @@ impl TrajBatcher {
         out
     }
 
-    /// Transitions per epoch after cutting long episodes.
+    /// Transitions per epoch (every step of every episode).
     pub fn transitions_per_epoch(&self) -> usize {
-        self.lengths
-            .iter()
-            .map(|&l| l.min(self.max_transitions))
-            .sum()
+        self.lengths.iter().sum()
     }
 }
 
@@ -97,10 +125,10 @@ mod tests {
         let batches = b.epoch(0);
         let mut seen = vec![0; lengths.len()];
         for batch in &batches {
-            assert!(batch.transitions() <= 256);
+            assert!(batch.transitions() <= 256 || batch.trajs.len() == 1);
             for t in &batch.trajs {
                 seen[t.episode] += 1;
-                assert_eq!(t.steps, lengths[t.episode].min(256));
+                assert_eq!(t.steps, lengths[t.episode]);
             }
         }
         assert!(seen.iter().all(|&s| s == 1));
@@ -120,18 +148,36 @@ mod tests {
     }
 
     #[test]
-    fn empty_episodes_are_skipped_and_long_ones_cut() {
-        let b = TrajBatcher::new(vec![0, 500, 3], 100, 0);
+    fn empty_episodes_are_skipped_and_long_ones_kept_whole() {
+        let b = TrajBatcher::new(vec![0, 500, 3, 40], 100, 0);
         let batches = b.epoch(0);
         let all: Vec<TrajSlice> = batches.iter().flat_map(|b| b.trajs.clone()).collect();
-        assert_eq!(all.len(), 2);
-        assert!(all.contains(&TrajSlice {
-            episode: 1,
-            steps: 100
-        }));
-        assert!(all.contains(&TrajSlice {
-            episode: 2,
-            steps: 3
-        }));
+        assert_eq!(all.len(), 3);
+        // The 500-step episode is whole, alone in its batch.
+        let long = batches
+            .iter()
+            .find(|b| b.trajs.iter().any(|t| t.episode == 1))
+            .unwrap();
+        assert_eq!(
+            long.trajs,
+            vec![TrajSlice {
+                episode: 1,
+                steps: 500
+            }]
+        );
+        assert_eq!(b.transitions_per_epoch(), 543);
+    }
+
+    #[test]
+    fn trajectory_unit_counts_trajectories() {
+        let lengths: Vec<usize> = (0..10).map(|i| 5 + i * 50).collect();
+        let b = TrajBatcher::with_limit(lengths.clone(), BatchLimit::Trajectories(4), 1);
+        let batches = b.epoch(0);
+        assert_eq!(
+            batches.iter().map(|b| b.trajs.len()).collect::<Vec<_>>(),
+            vec![4, 4, 2]
+        );
+        let total: usize = batches.iter().map(|b| b.transitions()).sum();
+        assert_eq!(total, lengths.iter().sum::<usize>());
     }
 }

@@ -13,8 +13,12 @@ pub struct TrainConfig {
     pub model: ModelConfig,
     /// Text encoder: `builtin`, `builtin:DIM`, `bert:PATH` or `clip:PATH` (see `lcsd::text`).
     pub text_encoder: String,
-    /// Cap on transitions per batch (paper: batch size 256); batches hold whole trajectories.
+    /// Cap on transitions per batch; batches hold whole trajectories (a longer one goes alone).
+    /// Used unless `batch_trajectories` is set.
     pub batch_transitions: usize,
+    /// Batches of this many whole trajectories instead (the paper's and LISA's unit: 256).
+    #[serde(default)]
+    pub batch_trajectories: Option<usize>,
     /// Epochs over the dataset (the paper reinitialises codes during the first 200).
     pub epochs: u64,
     /// Stop after this many optimizer steps (None: run all epochs).
@@ -27,6 +31,10 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// Write a checkpoint every this many iterations (and always at the end).
     pub checkpoint_every: u64,
+    /// Also keep a copy of the weights every this many iterations in
+    /// `RUN/snapshots/iter-NNNNNNNN/` (for learning curves of success); None: none.
+    #[serde(default)]
+    pub snapshot_every: Option<u64>,
 }
 
 impl Default for TrainConfig {
@@ -35,17 +43,27 @@ impl Default for TrainConfig {
             model: ModelConfig::babyai(Method::Lcsd),
             text_encoder: "builtin".to_string(),
             batch_transitions: 256,
+            batch_trajectories: None,
             epochs: 200,
             max_iterations: None,
             max_minutes: None,
             seed: 0,
             log_every: 10,
             checkpoint_every: 500,
+            snapshot_every: None,
         }
     }
 }
 
 impl TrainConfig {
+    /// The batch limit in force.
+    pub fn batch_limit(&self) -> super::BatchLimit {
+        match self.batch_trajectories {
+            Some(n) => super::BatchLimit::Trajectories(n),
+            None => super::BatchLimit::Transitions(self.batch_transitions),
+        }
+    }
+
     /// Defaults for `method` on BabyAI.
     pub fn babyai(method: Method) -> TrainConfig {
         TrainConfig {
@@ -71,6 +89,12 @@ impl TrainConfig {
         if self.batch_transitions == 0 {
             return Err("`batch_transitions` must be at least 1".into());
         }
+        if self.batch_trajectories == Some(0) {
+            return Err("`batch_trajectories` must be at least 1 when given".into());
+        }
+        if self.snapshot_every == Some(0) {
+            return Err("`snapshot_every` must be at least 1 when given".into());
+        }
         if self.epochs == 0 {
             return Err("`epochs` must be at least 1".into());
         }
@@ -95,7 +119,7 @@ mod tests {
 
     #[test]
     fn toml_round_trip_and_unknown_keys() {
-        let cfg = TrainConfig::babyai(Method::Lisa);
+        let cfg = TrainConfig::babyai(Method::DiffusionLisa);
         let back = TrainConfig::from_toml(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
         let e = TrainConfig::from_toml("batch_size = 3\n").unwrap_err();

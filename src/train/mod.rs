@@ -3,9 +3,10 @@
 
 pub mod batch;
 pub mod config;
+pub mod rundir;
 pub mod trainer;
 
-pub use batch::{TrajBatch, TrajBatcher, TrajSlice};
+pub use batch::{BatchLimit, TrajBatch, TrajBatcher, TrajSlice};
 pub use config::TrainConfig;
 pub use trainer::{
     resolve_ckpt_dir, train, CheckpointMeta, DataId, EncoderId, Progress, TrainError, TrainOptions,

@@ -10,19 +10,23 @@
 //! RUN/ckpt/optimizer.safetensors  AdamW moments (for --resume)
 //! RUN/ckpt/checkpoint.json        method, text encoder (name, dim, fingerprint), observation
 //!                                 spec, dataset hash, iteration, epoch, versions (written last)
+//! RUN/.lock                       the pid of the training writing into RUN (see `rundir`)
 //! ```
 //! A checkpoint is written into `ckpt.new/` and swapped into place, so a crash never leaves a
-//! half-written `ckpt/`. Every step's randomness is a function of `(seed, iteration)`, so a
-//! resumed run continues exactly as an uninterrupted one would (batch order is a function of
-//! `(seed, epoch)`).
+//! half-written `ckpt/`; `--resume` recovers every intermediate state of the swap and a fresh run
+//! refuses a folder holding any of them (the state machine is in [`super::rundir`]). Weights are
+//! checked finite (and to give finite losses) before every checkpoint, so a diverging run
+//! never overwrites its last good checkpoint. Every step's randomness is a function of
+//! `(seed, iteration)`, so a resumed run continues exactly as an uninterrupted one would (batch
+//! order is a function of `(seed, epoch)`).
 
 use super::batch::TrajBatcher;
 use super::config::TrainConfig;
+use super::rundir;
 use crate::data::{DataError, Dataset};
 use crate::model::{Batch, Model, ModelError, ModelRng, StepReport};
 use crate::text::{load_encoder, EmbeddingCache, TextError};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -51,16 +55,28 @@ pub enum TrainError {
     Mismatch(String),
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
-    #[error("iteration {iteration}: the {what} loss is not finite ({value}); training stopped, the last good checkpoint is {}", checkpoint.display())]
+    /// Training diverged. Nothing from this iteration on was checkpointed; `checkpoint` is
+    /// the last checkpoint written before it (folder and iteration), if any.
+    #[error("iteration {iteration}: {what} is not finite ({value}); training stopped, {}", last_good(checkpoint))]
     NonFinite {
         iteration: u64,
-        what: &'static str,
+        what: String,
         value: f32,
-        checkpoint: PathBuf,
+        checkpoint: Option<(PathBuf, u64)>,
     },
 }
 
 type Result<T> = std::result::Result<T, TrainError>;
+
+fn last_good(c: &Option<(PathBuf, u64)>) -> String {
+    match c {
+        Some((p, it)) => format!(
+            "the last checkpoint written before it is {} (iteration {it})",
+            p.display()
+        ),
+        None => "no checkpoint was written before it".to_string(),
+    }
+}
 
 impl From<DataError> for TrainError {
     fn from(e: DataError) -> Self {
@@ -138,10 +154,17 @@ impl CheckpointMeta {
         let path = dir.join("checkpoint.json");
         let text =
             crate::vfs::read_to_string(&path).map_err(io(&path, "reading the checkpoint"))?;
-        let meta: CheckpointMeta = serde_json::from_str(&text).map_err(|e| TrainError::Config {
+        let bad = |e: serde_json::Error| TrainError::Config {
             path: path.clone(),
             msg: format!("not a valid lcsd checkpoint description: {e}"),
-        })?;
+        };
+        let mut value: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
+        // Checkpoints of older versions: the options they did not know take the values they
+        // trained with.
+        if let Some(m) = value.pointer_mut("/config/model") {
+            crate::model::ModelConfig::upgrade_stored(m);
+        }
+        let meta: CheckpointMeta = serde_json::from_value(value).map_err(bad)?;
         if meta.format != RUN_FORMAT || meta.version != RUN_VERSION {
             return Err(TrainError::Config {
                 path,
@@ -155,19 +178,20 @@ impl CheckpointMeta {
     }
 }
 
-/// A run folder or its `ckpt/` folder -> the checkpoint folder (falling back to the previous one
-/// if a crash happened while swapping).
+/// A run folder or its `ckpt/` folder -> the checkpoint folder: `ckpt/`, else the newest
+/// complete folder of an interrupted swap (`ckpt.new/`, then `ckpt.old/`; see
+/// [`super::rundir`]). Changes nothing; `--resume` repairs the folder first.
 pub fn resolve_ckpt_dir(dir: &Path) -> PathBuf {
     if crate::vfs::exists(&dir.join("checkpoint.json")) {
         return dir.to_path_buf();
     }
-    for name in ["ckpt", "ckpt.old"] {
+    for name in [rundir::CKPT, rundir::CKPT_NEW, rundir::CKPT_OLD] {
         let d = dir.join(name);
         if crate::vfs::exists(&d.join("checkpoint.json")) {
             return d;
         }
     }
-    dir.join("ckpt")
+    dir.join(rundir::CKPT)
 }
 
 /// Loads the text encoder a checkpoint names and checks its fingerprint.
@@ -183,7 +207,10 @@ pub fn load_checkpoint_encoder(meta: &CheckpointMeta) -> Result<EmbeddingCache> 
             short(&enc.fingerprint())
         )));
     }
-    Ok(EmbeddingCache::from_boxed(enc))
+    Ok(EmbeddingCache::persistent(
+        std::sync::Arc::from(enc),
+        crate::text::default_cache_dir().as_deref(),
+    ))
 }
 
 fn short(h: &str) -> &str {
@@ -227,51 +254,127 @@ fn step_seed(seed: u64, iteration: u64) -> u64 {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp, "creating"))?;
-    f.write_all(bytes).map_err(io(&tmp, "writing"))?;
-    f.sync_all().map_err(io(&tmp, "syncing"))?;
-    std::fs::rename(&tmp, path).map_err(io(path, "renaming into place"))
+    rundir::write_atomic(path, bytes)
 }
 
+/// The first value of `tensors` that is not finite: (name, flat index, value).
+fn first_non_finite(
+    tensors: &[(String, candle_core::Tensor)],
+) -> Result<Option<(String, usize, f32)>> {
+    for (name, t) in tensors {
+        if !t.dtype().is_float() {
+            continue;
+        }
+        let v = t
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Ok(Some((name.clone(), i, v[i])));
+        }
+    }
+    Ok(None)
+}
+
+/// What a checkpoint must pass before it is written: every weight, codebook buffer and
+/// optimizer moment finite, and the losses of the weights on `probe` (a fixed batch, with noise
+/// of its own so the training's random stream is untouched) finite. Weights that a diverging
+/// update blew up to huge but finite values fail the second test. On failure: the
+/// [`TrainError::NonFinite`] naming `last`, the last checkpoint written.
+fn check_saveable(
+    model: &Model,
+    opt: &crate::model::FusedAdamW,
+    probe: Option<&Batch>,
+    seed: u64,
+    iteration: u64,
+    last: &Option<(PathBuf, u64)>,
+) -> Result<()> {
+    let fail = |what: String, value: f32| TrainError::NonFinite {
+        iteration,
+        what,
+        value,
+        checkpoint: last.clone(),
+    };
+    if let Some((name, i, v)) = first_non_finite(&model.checkpoint_tensors()?)? {
+        return Err(fail(format!("weight {name}[{i}] of the checkpoint to be saved"), v));
+    }
+    let st: Vec<(String, candle_core::Tensor)> = opt.state_tensors()?.into_iter().collect();
+    if let Some((name, i, v)) = first_non_finite(&st)? {
+        return Err(fail(format!("optimizer state {name}[{i}] of the checkpoint to be saved"), v));
+    }
+    let Some(probe) = probe else {
+        return Ok(());
+    };
+    let mut rng = ModelRng::new(step_seed(seed, iteration) ^ 0x00C4_EC4B_0000_0001);
+    let l = model.loss(probe, &mut rng)?;
+    let total = l.total.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
+    for (what, v) in [
+        ("total", total),
+        ("diffusion", l.ddpm),
+        ("reconstruction", l.recon),
+        ("commitment", l.commit),
+        ("codebook", l.codebook),
+    ] {
+        if !v.is_finite() {
+            return Err(fail(
+                format!("the {what} loss of the weights to be checkpointed"),
+                v,
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Writes the checkpoint into `ckpt.new/` (weights fsynced, `checkpoint.json` last) and swaps it
+/// into place (the state machine of [`super::rundir`]).
 fn save_checkpoint(
     out: &Path,
     model: &Model,
     opt: &crate::model::FusedAdamW,
     meta: &CheckpointMeta,
 ) -> Result<PathBuf> {
-    let new = out.join("ckpt.new");
-    let cur = out.join("ckpt");
-    let old = out.join("ckpt.old");
-    if new.exists() {
-        std::fs::remove_dir_all(&new).map_err(io(&new, "removing a stale folder"))?;
+    rundir::publish_checkpoint(out, |new| {
+        let model_path = new.join("model.safetensors");
+        model.save(&model_path)?;
+        rundir::sync_file(&model_path)?;
+        let st = opt.state_tensors()?;
+        let tensors: Vec<(String, candle_core::Tensor)> = st.into_iter().collect();
+        let data: Vec<(&str, &candle_core::Tensor)> =
+            tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+        let opt_path = new.join("optimizer.safetensors");
+        safetensors::tensor::serialize_to_file(data, None, &opt_path).map_err(|e| {
+            TrainError::Config {
+                path: opt_path.clone(),
+                msg: format!("writing: {e}"),
+            }
+        })?;
+        rundir::sync_file(&opt_path)?;
+        let json =
+            serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
+        write_atomic(&new.join("checkpoint.json"), &json)
+    })
+}
+
+/// `RUN/snapshots/iter-NNNNNNNN/`: the weights and `checkpoint.json` at one iteration (no
+/// optimizer state: a snapshot is for evaluation, not for resuming). Written into a temporary
+/// folder and renamed, so a snapshot folder is always complete.
+fn save_snapshot(out: &Path, model: &Model, meta: &CheckpointMeta) -> Result<PathBuf> {
+    let root = out.join("snapshots");
+    std::fs::create_dir_all(&root).map_err(io(&root, "creating"))?;
+    let dir = root.join(format!("iter-{:08}", meta.iteration));
+    let tmp = root.join(format!(".iter-{:08}.tmp", meta.iteration));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp, "removing a stale folder"))?;
     }
-    std::fs::create_dir_all(&new).map_err(io(&new, "creating"))?;
-    model.save(new.join("model.safetensors"))?;
-    let st = opt.state_tensors()?;
-    let tensors: Vec<(String, candle_core::Tensor)> = st.into_iter().collect();
-    let data: Vec<(&str, &candle_core::Tensor)> =
-        tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-    let opt_path = new.join("optimizer.safetensors");
-    safetensors::tensor::serialize_to_file(data, None, &opt_path).map_err(|e| {
-        TrainError::Config {
-            path: opt_path.clone(),
-            msg: format!("writing: {e}"),
-        }
-    })?;
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
+    model.save(tmp.join("model.safetensors"))?;
     let json = serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
-    write_atomic(&new.join("checkpoint.json"), &json)?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(io(&old, "removing"))?;
+    write_atomic(&tmp.join("checkpoint.json"), &json)?;
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(io(&dir, "replacing"))?;
     }
-    if cur.exists() {
-        std::fs::rename(&cur, &old).map_err(io(&cur, "moving the previous checkpoint aside"))?;
-    }
-    std::fs::rename(&new, &cur).map_err(io(&cur, "moving the new checkpoint into place"))?;
-    if old.exists() {
-        let _ = std::fs::remove_dir_all(&old);
-    }
-    Ok(cur)
+    std::fs::rename(&tmp, &dir).map_err(io(&dir, "moving the snapshot into place"))?;
+    Ok(dir)
 }
 
 /// Trains; `on_progress` is called after every step.
@@ -297,13 +400,17 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         fingerprint: enc.fingerprint(),
     };
     cfg.model.text_dim = enc.dim();
-    let cache = EmbeddingCache::from_boxed(enc);
+    let cache = EmbeddingCache::persistent(
+        std::sync::Arc::from(enc),
+        crate::text::default_cache_dir().as_deref(),
+    );
     let instrs: Vec<&str> = ds.iter().map(|e| e.instruction).collect();
     let text_idx = cache.intern(&instrs)?;
     let texts: Vec<std::sync::Arc<[f32]>> = text_idx
         .iter()
         .map(|&i| cache.embedding(i).expect("interned"))
         .collect();
+    cache.flush();
     let features = cfg.model.obs.build();
     // Every dataset of format version 1 holds MiniGrid image observations; a continuous-state
     // feature map cannot read them. Refuse before anything is written.
@@ -322,12 +429,30 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         seeds: ds.manifest().seeds.clone(),
     };
 
+    if opts.resume && !opts.out.is_dir() {
+        return Err(TrainError::Mismatch(format!(
+            "--resume: {} does not exist, so there is no run to resume",
+            opts.out.display()
+        )));
+    }
     std::fs::create_dir_all(&opts.out).map_err(io(&opts.out, "creating the run folder"))?;
+    // One training per run folder; released when `train` returns.
+    let _lock = rundir::RunLock::acquire(&opts.out)?;
     let mut model;
     let mut opt;
     let (mut iteration, mut epoch, mut batch_in_epoch) = (0u64, 0u64, 0usize);
+    // The last checkpoint written: what a divergence falls back on.
+    let mut last_ckpt: Option<(PathBuf, u64)> = None;
     if opts.resume {
+        if rundir::recover(&opts.out)?.is_none() {
+            return Err(TrainError::Mismatch(format!(
+                "--resume: {} holds no checkpoint (no {}/checkpoint.json), so there is nothing to resume",
+                opts.out.display(),
+                rundir::CKPT
+            )));
+        }
         let (dir, meta) = CheckpointMeta::load(&opts.out)?;
+        last_ckpt = Some((dir.clone(), meta.iteration));
         if meta.data.sha256 != data_id.sha256 {
             return Err(TrainError::Mismatch(format!(
                 "--resume: {} was trained on data {} (sha256 {}), not {} (sha256 {})",
@@ -365,33 +490,47 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         epoch = meta.epoch;
         batch_in_epoch = meta.batch_in_epoch;
     } else {
-        if opts.out.join("ckpt").exists() {
-            return Err(TrainError::Mismatch(format!(
-                "{} already holds a training run; pass --resume to continue it or choose another --out",
-                opts.out.display()
-            )));
-        }
+        rundir::check_fresh(&opts.out)?;
         model = Model::init(&cfg.model, cfg.seed)?;
         opt = model.optimizer()?;
     }
     write_atomic(&opts.out.join("config.toml"), cfg.to_toml().as_bytes())?;
     let metrics_path = opts.out.join("metrics.jsonl");
-    let mut metrics = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&metrics_path)
-        .map_err(io(&metrics_path, "opening the metrics log"))?;
+    // A resumed run's log is cut back to its checkpoint; a fresh run starts a new one.
+    let mut metrics = if opts.resume {
+        rundir::MetricsLog::resume(&metrics_path, iteration)?
+    } else {
+        rundir::MetricsLog::fresh(&metrics_path)?
+    };
 
     let lengths: Vec<usize> = ds.iter().map(|e| e.len()).collect();
-    let batcher = TrajBatcher::new(lengths, cfg.batch_transitions, cfg.seed);
+    let batcher = TrajBatcher::with_limit(lengths, cfg.batch_limit(), cfg.seed);
     let per_epoch = batcher.epoch(0).len() as u64;
     let total = cfg
         .max_iterations
         .unwrap_or(u64::MAX)
         .min(per_epoch.saturating_mul(cfg.epochs));
+    // The reinitialisation schedule may be a fraction of the planned run (a time limit alone
+    // leaves the plan at the epochs' length).
+    model.set_planned_iterations((total < u64::MAX).then_some(total));
+    // A fixed batch on which the weights of every checkpoint must give finite losses.
+    let probe = match batcher.epoch(0).first() {
+        Some(b) => {
+            let parts: Vec<_> = b
+                .trajs
+                .iter()
+                .map(|t| (ds.episode(t.episode), 0..t.steps, &texts[t.episode][..]))
+                .collect();
+            Some(Batch::from_episode_ranges(
+                &parts,
+                features.as_ref(),
+                &cfg.model.action,
+            )?)
+        }
+        None => None,
+    };
     let t0 = Instant::now();
     let mut last: Option<StepReport> = None;
-    let mut ckpt = resolve_ckpt_dir(&opts.out);
     let meta_for =
         |iteration, epoch, batch_in_epoch, last: &Option<StepReport>, cfg: &TrainConfig| {
             CheckpointMeta {
@@ -431,7 +570,8 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                 .collect();
             let batch = Batch::from_episode_ranges(&parts, features.as_ref(), &cfg.model.action)?;
             let mut rng = ModelRng::new(step_seed(cfg.seed, iteration));
-            let report = model.train_step(&batch, &mut opt, &mut rng, iteration, epoch)?;
+            // The model counts optimizer steps from 1 (the reinitialisation schedule's numbering).
+            let report = model.train_step(&batch, &mut opt, &mut rng, iteration + 1, epoch)?;
             for (what, v) in [
                 ("total", report.total),
                 ("diffusion", report.ddpm),
@@ -442,9 +582,9 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                 if !v.is_finite() {
                     return Err(TrainError::NonFinite {
                         iteration,
-                        what,
+                        what: format!("the {what} loss"),
                         value: v,
-                        checkpoint: ckpt,
+                        checkpoint: last_ckpt,
                     });
                 }
             }
@@ -465,9 +605,10 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                     "perplexity": report.perplexity,
                     "mi_bits": report.mi_bits,
                     "mi_relative_bits": report.mi_relative_bits,
+                    "mean_run_length": report.mean_run_length,
                     "reinit": report.reinit,
                 });
-                writeln!(metrics, "{line}").map_err(io(&metrics_path, "writing"))?;
+                metrics.write_line(&line)?;
             }
             let p = Progress {
                 iteration,
@@ -478,25 +619,39 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             };
             last = Some(report);
             on_progress(&p);
+            let snapshot_due = cfg.snapshot_every.is_some_and(|n| iteration % n == 0);
+            if snapshot_due || iteration % cfg.checkpoint_every == 0 {
+                check_saveable(&model, &opt, probe.as_ref(), cfg.seed, iteration, &last_ckpt)?;
+            }
+            if snapshot_due {
+                let (e, bi) = if batch_in_epoch >= batches.len() {
+                    (epoch + 1, 0)
+                } else {
+                    (epoch, batch_in_epoch)
+                };
+                save_snapshot(&opts.out, &model, &meta_for(iteration, e, bi, &last, &cfg))?;
+            }
             if iteration % cfg.checkpoint_every == 0 {
                 let (e, bi) = if batch_in_epoch >= batches.len() {
                     (epoch + 1, 0)
                 } else {
                     (epoch, batch_in_epoch)
                 };
-                ckpt = save_checkpoint(
+                let written = save_checkpoint(
                     &opts.out,
                     &model,
                     &opt,
                     &meta_for(iteration, e, bi, &last, &cfg),
                 )?;
+                last_ckpt = Some((written, iteration));
             }
         }
         epoch += 1;
         batch_in_epoch = 0;
     }
-    metrics.flush().map_err(io(&metrics_path, "writing"))?;
-    ckpt = save_checkpoint(
+    metrics.sync()?;
+    check_saveable(&model, &opt, probe.as_ref(), cfg.seed, iteration, &last_ckpt)?;
+    let ckpt = save_checkpoint(
         &opts.out,
         &model,
         &opt,

@@ -6,6 +6,12 @@
 //! ([`lcsd::session::Worker`]) and is only changed by command lines, the same ones a script
 //! uses; [`app::App`] turns keys into those lines and keeps the latest view; [`draw`] reads the
 //! app and draws it.
+//!
+//! The terminal is given back (raw mode off, main screen) however the UI ends: on quitting, on
+//! an error, on a panic (ratatui's panic hook, installed by `ratatui::try_init`, restores it
+//! before the panic message is printed) and on SIGTERM, SIGHUP, SIGINT or SIGQUIT, which are
+//! caught while the UI runs so that the event loop restores the terminal and the process exits
+//! with 128 + the signal's number.
 
 pub mod app;
 pub mod draw;
@@ -17,7 +23,48 @@ use app::App;
 use lcsd::session::Session;
 use ratatui::crossterm::event::{self, Event};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::Duration;
+
+/// The termination signal caught while the UI runs (0: none).
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+/// The signals that would otherwise end the process with the terminal left raw.
+const CAUGHT: [libc::c_int; 4] = [libc::SIGTERM, libc::SIGHUP, libc::SIGINT, libc::SIGQUIT];
+
+/// Routes [`CAUGHT`] to [`on_signal`]; the event loop sees [`SIGNAL`] within one poll (200 ms).
+fn catch_signals() -> Result<()> {
+    for sig in CAUGHT {
+        // SAFETY: a zeroed sigaction with an empty mask and a handler that only stores an
+        // atomic is a valid, async-signal-safe disposition.
+        let r = unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(sig, &sa, std::ptr::null_mut())
+        };
+        if r != 0 {
+            return Err(std::io::Error::last_os_error())
+                .with_context(|| format!("installing the handler of signal {sig}"));
+        }
+    }
+    Ok(())
+}
+
+/// Gives [`CAUGHT`] back their default disposition.
+fn release_signals() {
+    for sig in CAUGHT {
+        // SAFETY: restoring the default disposition.
+        unsafe {
+            libc::signal(sig, libc::SIG_DFL);
+        }
+    }
+}
 
 /// Opens the explorer on the terminal, runs `pre` (e.g. loading a checkpoint) and returns when
 /// the user quits.
@@ -26,18 +73,37 @@ pub fn run(pre: Vec<String>) -> Result<ExitCode> {
     for line in &pre {
         app.submit(line);
     }
-    let mut terminal = ratatui::try_init().context("opening the terminal UI")?;
+    catch_signals()?;
+    let mut terminal = match ratatui::try_init() {
+        Ok(t) => t,
+        Err(e) => {
+            ratatui::restore();
+            release_signals();
+            return Err(e).context("opening the terminal UI");
+        }
+    };
     let res = event_loop(&mut terminal, &mut app);
     ratatui::restore();
-    res?;
-    Ok(ExitCode::SUCCESS)
+    release_signals();
+    match res? {
+        Some(sig) => {
+            eprintln!("lcsd: stopped by signal {sig}; terminal restored");
+            Ok(ExitCode::from((128 + sig).clamp(0, 255) as u8))
+        }
+        None => Ok(ExitCode::SUCCESS),
+    }
 }
 
-fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<()> {
+/// Runs until the user quits (`None`) or a caught signal arrives (`Some(signal)`).
+fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<Option<i32>> {
     loop {
+        let sig = SIGNAL.load(Ordering::SeqCst);
+        if sig != 0 {
+            return Ok(Some(sig));
+        }
         app.pump();
         if app.quit {
-            return Ok(());
+            return Ok(None);
         }
         terminal.draw(|f| draw::draw(f, app))?;
         // Poll briefly so the spinner and live frames move while the worker is busy.

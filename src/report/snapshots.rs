@@ -1,0 +1,166 @@
+//! Success against training length: the evaluations of a run's weight snapshots
+//! (`RUN/snapshots/iter-N/eval/summary.json`, written by `lcsd train --snapshot-every` and
+//! `lcsd eval --out`) as curves over optimizer steps and over training wall-clock minutes (from
+//! the run's `metrics.jsonl`). The figure that chooses a training budget (issue 9's pilot).
+
+use super::{Curve, CurvePanel, ReportError};
+use std::path::{Path, PathBuf};
+
+/// One evaluated snapshot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SnapshotPoint {
+    pub iteration: u64,
+    /// Training wall-clock seconds when the snapshot was taken (None: not in the log).
+    pub elapsed_s: Option<f64>,
+    pub success_rate: f64,
+    pub episodes: u64,
+}
+
+fn parse_err(path: &Path, msg: impl Into<String>) -> ReportError {
+    ReportError::Parse {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
+}
+
+/// The evaluated snapshots of one run, in iteration order (snapshots without an evaluation are
+/// skipped; a run with none is an error naming it).
+pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
+    let root = run.join("snapshots");
+    let entries = std::fs::read_dir(&root).map_err(|source| ReportError::Read {
+        path: root.clone(),
+        source,
+    })?;
+    let mut elapsed = std::collections::HashMap::new();
+    let log = run.join("metrics.jsonl");
+    if let Ok(text) = std::fs::read_to_string(&log) {
+        for line in text.lines() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
+                if let (Some(i), Some(e)) = (v["iteration"].as_u64(), v["elapsed_s"].as_f64()) {
+                    elapsed.insert(i, e);
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Some(it) = name
+            .strip_prefix("iter-")
+            .and_then(|n| n.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        let summary = e.path().join("eval").join("summary.json");
+        let Ok(text) = std::fs::read_to_string(&summary) else {
+            continue;
+        };
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|err| parse_err(&summary, format!("not a JSON evaluation summary: {err}")))?;
+        let rate = v["success_rate"]
+            .as_f64()
+            .filter(|r| (0.0..=1.0).contains(r))
+            .ok_or_else(|| parse_err(&summary, "no `success_rate` in [0, 1]"))?;
+        out.push(SnapshotPoint {
+            iteration: it,
+            elapsed_s: elapsed.get(&it).copied(),
+            success_rate: rate,
+            episodes: v["episodes"].as_u64().unwrap_or(0),
+        });
+    }
+    if out.is_empty() {
+        return Err(parse_err(
+            &root,
+            "no evaluated snapshot (run `lcsd eval --checkpoint SNAPSHOT --out SNAPSHOT/eval`)",
+        ));
+    }
+    out.sort_by_key(|p| p.iteration);
+    Ok(out)
+}
+
+/// Two panels: success (%) against optimizer steps and against training minutes, one curve per
+/// run (named by [`super::run_label`]).
+pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> {
+    let mut by_steps = Vec::new();
+    let mut by_minutes = Vec::new();
+    for run in runs {
+        let pts = run_snapshots(run)?;
+        let name = super::run_label(run);
+        by_steps.push(Curve {
+            name: name.clone(),
+            points: pts
+                .iter()
+                .map(|p| (p.iteration as f64, 100.0 * p.success_rate))
+                .collect(),
+        });
+        by_minutes.push(Curve {
+            name,
+            points: pts
+                .iter()
+                .filter_map(|p| p.elapsed_s.map(|e| (e / 60.0, 100.0 * p.success_rate)))
+                .collect(),
+        });
+    }
+    Ok(vec![
+        CurvePanel {
+            title: "success vs optimizer steps".into(),
+            y_label: "success (%)".into(),
+            log_y: false,
+            curves: by_steps,
+            x_label: Some("optimizer steps".into()),
+        },
+        CurvePanel {
+            title: "success vs training time".into(),
+            y_label: "success (%)".into(),
+            log_y: false,
+            curves: by_minutes,
+            x_label: Some("training minutes (wall clock)".into()),
+        },
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn snapshots_are_read_in_order_with_their_times() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("BossLevel-lcsd");
+        for (it, rate) in [(5000u64, 0.4), (2500, 0.25), (7500, 0.45)] {
+            let e = run.join(format!("snapshots/iter-{it:08}/eval"));
+            std::fs::create_dir_all(&e).unwrap();
+            std::fs::write(
+                e.join("summary.json"),
+                format!("{{\"success_rate\": {rate}, \"episodes\": 200}}"),
+            )
+            .unwrap();
+        }
+        // A snapshot not evaluated yet is skipped.
+        std::fs::create_dir_all(run.join("snapshots/iter-00010000")).unwrap();
+        std::fs::write(
+            run.join("metrics.jsonl"),
+            "{\"iteration\":2500,\"elapsed_s\":30.0}\n{\"iteration\":5000,\"elapsed_s\":60.0}\n",
+        )
+        .unwrap();
+        let pts = run_snapshots(&run).unwrap();
+        assert_eq!(
+            pts.iter().map(|p| p.iteration).collect::<Vec<_>>(),
+            vec![2500, 5000, 7500]
+        );
+        assert_eq!(pts[1].elapsed_s, Some(60.0));
+        assert_eq!(pts[2].elapsed_s, None);
+        let panels = snapshot_curves(&[run.clone()]).unwrap();
+        assert_eq!(panels[0].curves[0].points[0], (2500.0, 25.0));
+        assert_eq!(panels[1].curves[0].points, vec![(0.5, 25.0), (1.0, 40.0)]);
+        // Bad input names the file.
+        std::fs::write(
+            run.join("snapshots/iter-00002500/eval/summary.json"),
+            "{\"success_rate\": 7}",
+        )
+        .unwrap();
+        let e = run_snapshots(&run).unwrap_err().to_string();
+        assert!(e.contains("iter-00002500") && e.contains("success_rate"), "{e}");
+        assert!(run_snapshots(dir.path()).is_err());
+    }
+}

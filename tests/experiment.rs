@@ -1,0 +1,394 @@
+//! `lcsd experiment run` and `lcsd experiment table` end to end on a tiny protocol (GoToLocal,
+//! 30 demonstrations, 3 optimizer steps, 4 evaluation episodes): rows appended per cell,
+//! finished cells skipped, `--only` and `--dry-run`, a changed protocol hash, the table and the
+//! README block, and a torn last line in the results file.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lcsd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lcsd"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run lcsd")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn ok(args: &[&str]) -> Output {
+    let o = lcsd(args);
+    assert!(o.status.success(), "{args:?}\n{}", text(&o));
+    o
+}
+
+fn p(x: &Path) -> &str {
+    x.to_str().unwrap()
+}
+
+const PROTOCOL: &str = r#"
+name = "tiny"
+levels = ["GoToLocal"]
+demos = 30
+encoder = "builtin"
+eval_episodes = 4
+eval_seed = 3
+samplers = ["ddim:2", "ddpm"]
+heldout = 10
+random_floor = true
+
+[[methods]]
+method = "lcsd"
+seeds = 1
+
+[[methods]]
+method = "lang-diffusion"
+seeds = 1
+
+[train]
+max_iterations = 3
+log_every = 1
+checkpoint_every = 2
+
+[train.model]
+diffusion_steps = 10
+"#;
+
+fn rows(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn cells_land_as_rows_and_are_not_redone() {
+    let dir = tempfile::tempdir().unwrap();
+    let proto = dir.path().join("protocol.toml");
+    std::fs::write(&proto, PROTOCOL).unwrap();
+    let results = dir.path().join("results.jsonl");
+    let work = dir.path().join("work");
+    let base = [
+        "experiment",
+        "run",
+        "--protocol",
+        p(&proto),
+        "--results",
+        p(&results),
+        "--out",
+        p(&work),
+        "--threads",
+        "2",
+    ];
+    let with = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = base.iter().map(|s| s.to_string()).collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let run = |extra: &[&'static str]| {
+        let v = with(extra);
+        let a: Vec<&str> = v.iter().map(String::as_str).collect();
+        ok(&a)
+    };
+
+    // Dry run: the three cells, nothing written.
+    let o = run(&["--dry-run"]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    let listed: Vec<&str> = out.lines().map(|l| l.split('\t').next().unwrap()).collect();
+    assert_eq!(
+        listed,
+        [
+            "GoToLocal:lcsd:0",
+            "GoToLocal:lang-diffusion:0",
+            "GoToLocal:random:0"
+        ],
+        "{}",
+        text(&o)
+    );
+    assert!(!results.exists() && !work.exists());
+
+    // One cell.
+    let o = run(&["--only", "GoToLocal:lcsd:0"]);
+    assert!(text(&o).contains("1 rows appended"), "{}", text(&o));
+    let r = rows(&results);
+    assert_eq!(r.len(), 1);
+    let row = &r[0];
+    assert_eq!(row["format"], "lcsd-experiment-row");
+    assert_eq!(
+        (
+            row["level"].as_str(),
+            row["method"].as_str(),
+            row["seed"].as_u64()
+        ),
+        (Some("GoToLocal"), Some("lcsd"), Some(0))
+    );
+    assert_eq!(row["protocol"], "tiny");
+    assert_eq!(row["protocol_hash"].as_str().unwrap().len(), 64);
+    assert!(!row["commit"].as_str().unwrap().is_empty());
+    assert_eq!(row["train"]["iterations"], 3);
+    assert_eq!(row["train"]["stopped_by"], "max_iterations");
+    assert!(row["train"]["transitions"].as_u64().unwrap() > 0);
+    assert!(row["train"]["seconds"].as_f64().unwrap() > 0.0);
+    assert!(row["eval_seconds"].as_f64().unwrap() > 0.0);
+    // LISA's cap from the level's training data.
+    let ds = lcsd::data::Dataset::open(work.join("data/GoToLocal-30")).unwrap();
+    let longest = lcsd::eval::longest_episode(&ds) as u64;
+    assert_eq!(row["lisa_cap"]["steps"], 2 * longest);
+    let evals = row["eval"].as_array().unwrap();
+    let samplers: Vec<&str> = evals
+        .iter()
+        .map(|e| e["sampler"].as_str().unwrap())
+        .collect();
+    assert_eq!(samplers, ["ddim-2", "ddpm-10"]);
+    for e in evals {
+        assert_eq!(e["episodes"], 4);
+        let caps = e["caps"].as_array().unwrap();
+        assert_eq!(caps.len(), 2);
+        assert_eq!(
+            (caps[0]["cap"].as_str(), caps[1]["cap"].as_str()),
+            (Some("level"), Some("lisa"))
+        );
+        assert!(caps[1]["successes"].as_u64() <= caps[0]["successes"].as_u64());
+        assert!(e["codes_used"].as_u64().is_some() && e["mi_bits"].as_f64().is_some());
+    }
+    let h = &row["heldout"];
+    assert_eq!(h["episodes"], 10);
+    let n = h["instructions"].as_f64().unwrap();
+    assert!((h["chance_top1"].as_f64().unwrap() - 1.0 / n).abs() < 1e-12);
+    assert!(h["retrieval_top5"].as_f64().is_some() && h["recon_cosine"].as_f64().is_some());
+    assert!(h["mi_bits"].as_f64().is_some());
+    let run_dir = work.join(row["run_dir"].as_str().unwrap());
+    assert!(run_dir.join("ckpt/checkpoint.json").exists());
+    assert!(run_dir.join("eval/ddpm-10/summary.json").exists());
+
+    // The rest: the finished cell is skipped.
+    let o = run(&[]);
+    assert!(text(&o).contains("2 rows appended"), "{}", text(&o));
+    assert!(
+        text(&o).contains("1 cells of the selection were done already"),
+        "{}",
+        text(&o)
+    );
+    let r = rows(&results);
+    assert_eq!(r.len(), 3);
+    let ld = r.iter().find(|x| x["method"] == "lang-diffusion").unwrap();
+    assert!(ld["heldout"]["retrieval_top1"].is_null());
+    assert!(ld["eval"][0]["codes_used"].is_null());
+    let floor = r.iter().find(|x| x["method"] == "random").unwrap();
+    assert!(floor["train"].is_null());
+    assert_eq!(floor["eval"][0]["sampler"], "random");
+    assert!(r.iter().all(|x| x["protocol_hash"] == row["protocol_hash"]));
+
+    // Nothing left: a rerun appends nothing.
+    let before = std::fs::read(&results).unwrap();
+    let o = run(&[]);
+    assert!(text(&o).contains("0 rows appended"), "{}", text(&o));
+    assert_eq!(std::fs::read(&results).unwrap(), before);
+
+    // The table, into a README block.
+    let readme = dir.path().join("README.md");
+    std::fs::write(
+        &readme,
+        "# x\n<!-- experiment-table:begin -->\nold\n<!-- experiment-table:end -->\ntail\n",
+    )
+    .unwrap();
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto),
+        "--readme",
+        p(&readme),
+    ]);
+    let t = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(t.contains("All 3 cells done."), "{t}");
+    assert!(t.contains("| GoToLocal | LCSD | - |"), "{t}");
+    assert!(
+        t.contains("DDIM-2, level limit | DDIM-2, LISA cap | DDPM-10, level limit"),
+        "{t}"
+    );
+    assert!(t.contains("| 1/1 | 4 |"), "{t}");
+    let md = std::fs::read_to_string(&readme).unwrap();
+    assert!(
+        md.starts_with("# x\n<!-- experiment-table:begin -->\nProtocol `tiny`"),
+        "{md}"
+    );
+    assert!(
+        md.ends_with("<!-- experiment-table:end -->\ntail\n"),
+        "{md}"
+    );
+    assert!(!md.contains("old\n"));
+
+    // Another evaluation setting: another hash; the old rows no longer count.
+    let proto2 = dir.path().join("protocol2.toml");
+    std::fs::write(
+        &proto2,
+        PROTOCOL.replace("eval_episodes = 4", "eval_episodes = 5"),
+    )
+    .unwrap();
+    let o = ok(&[
+        "experiment",
+        "run",
+        "--protocol",
+        p(&proto2),
+        "--results",
+        p(&results),
+        "--out",
+        p(&work),
+        "--dry-run",
+    ]);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).lines().count(),
+        3,
+        "{}",
+        text(&o)
+    );
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto2),
+    ]);
+    let t = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(t.contains("**Partial: 0 of 3 cells done.**"), "{t}");
+    assert!(t.contains("0/1 (partial)"), "{t}");
+    assert!(
+        t.contains("Not in these tables: rows of other protocols or levels: 3 of protocol `tiny`"),
+        "{t}"
+    );
+
+    // A torn last line (a crash mid-write) is reported and left out.
+    let mut torn = std::fs::read_to_string(&results).unwrap();
+    torn.push_str("{\"format\":\"lcsd-experiment-row\",\"lev");
+    std::fs::write(&results, torn).unwrap();
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto),
+    ]);
+    assert!(
+        text(&o).contains("incomplete last line ignored"),
+        "{}",
+        text(&o)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("All 3 cells done."));
+
+    // Errors: a README without markers, an unknown cell.
+    std::fs::write(&readme, "no markers\n").unwrap();
+    let o = lcsd(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto),
+        "--readme",
+        p(&readme),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("experiment-table:begin"), "{}", text(&o));
+    let v = with(&["--only", "GoToLocal:diffusion-lisa:0"]);
+    let a: Vec<&str> = v.iter().map(String::as_str).collect();
+    let o = lcsd(&a);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("not a cell of the protocol"),
+        "{}",
+        text(&o)
+    );
+}
+
+#[test]
+fn first_session_results_render_with_their_protocol() {
+    let v1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/experiment/v1");
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&v1.join("results.jsonl")),
+        "--protocol",
+        p(&v1.join("experiment.json")),
+    ]);
+    let t = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(t.contains("Protocol (v1)"), "{t}");
+    assert!(
+        t.contains("| LCSD | 63.0 ± 2.6 (n=3) | 67.8 ± 8.2 |"),
+        "{t}"
+    );
+}
+
+#[test]
+fn an_interrupted_training_run_resumes_from_its_checkpoint() {
+    use lcsd::experiment::Protocol;
+    use lcsd::model::Method;
+    let dir = tempfile::tempdir().unwrap();
+    let proto = dir.path().join("protocol.toml");
+    std::fs::write(&proto, PROTOCOL).unwrap();
+    let results = dir.path().join("results.jsonl");
+    let work = dir.path().join("work");
+    let run = |only: &str| {
+        ok(&[
+            "experiment",
+            "run",
+            "--protocol",
+            p(&proto),
+            "--results",
+            p(&results),
+            "--out",
+            p(&work),
+            "--only",
+            only,
+        ])
+    };
+    // The floor's cell makes the level's data.
+    run("GoToLocal:random:0");
+    // A training run of the lcsd cell stopped after 2 of its 3 steps, where the cell keeps it.
+    let plan = Protocol::load(&proto).unwrap();
+    let level = lcsd::env::babyai::Level::from_name("GoToLocal").unwrap();
+    let run_dir = work
+        .join("runs")
+        .join(&plan.hash(level)[..12])
+        .join("GoToLocal/lcsd/seed0");
+    let mut cfg = plan.train_config(Method::Lcsd, 0);
+    cfg.max_iterations = Some(2);
+    let s = lcsd::train::train(
+        &lcsd::train::TrainOptions {
+            data: work.join("data/GoToLocal-30"),
+            out: run_dir.clone(),
+            config: cfg,
+            resume: false,
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(s.iterations, 2);
+    let o = run("GoToLocal:lcsd:0");
+    assert!(
+        text(&o).contains("GoToLocal:lcsd:0: training (resuming at iteration 2)"),
+        "{}",
+        text(&o)
+    );
+    let r = rows(&results);
+    let row = r.iter().find(|x| x["method"] == "lcsd").unwrap();
+    assert_eq!(row["train"]["iterations"], 3);
+    assert_eq!(row["train"]["seconds_approximate"], true);
+    assert_eq!(
+        work.join(row["run_dir"].as_str().unwrap()),
+        run_dir,
+        "the row names the run folder"
+    );
+}
