@@ -318,6 +318,11 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
             )
         };
         assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+        // Not inherited by the processes other tests start meanwhile.
+        for fd in [master, slave] {
+            // SAFETY: setting a flag on descriptors we own.
+            unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+        }
         let cooked = |fd: i32| {
             // SAFETY: tcgetattr into a zeroed termios of a descriptor we own.
             let mut t: libc::termios = unsafe { std::mem::zeroed() };
@@ -325,7 +330,11 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
             t.c_lflag & (libc::ICANON | libc::ECHO) == (libc::ICANON | libc::ECHO)
         };
         assert!(cooked(slave));
-        let stdio = || unsafe { std::process::Stdio::from_raw_fd(libc::dup(slave)) };
+        // SAFETY: fresh close-on-exec duplicates, owned by the Stdio (dup2'd onto 0 and 1 in
+        // the child, which clears the flag there).
+        let stdio = || unsafe {
+            std::process::Stdio::from_raw_fd(libc::fcntl(slave, libc::F_DUPFD_CLOEXEC, 0))
+        };
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_lcsd"));
         cmd.current_dir(dir.path())
             .env("TERM", "xterm")
@@ -341,53 +350,92 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
                 Ok(())
             });
         }
-        let mut child = cmd.spawn().unwrap();
+        /// Kills the UI if the test fails before it exits.
+        struct Reap(std::process::Child);
+        impl Drop for Reap {
+            fn drop(&mut self) {
+                let _ = self.0.kill();
+                let _ = self.0.wait();
+            }
+        }
+        let mut child = Reap(cmd.spawn().unwrap());
+        drop(cmd); // closes the parent's copies of the slave
         let screen = Arc::new(Mutex::new(Vec::<u8>::new()));
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let reader = {
-            let screen = screen.clone();
+            let (screen, stop) = (screen.clone(), stop.clone());
             // SAFETY: the master descriptor is moved into the File, closed by it alone.
             let mut m = unsafe { std::fs::File::from_raw_fd(master) };
             std::thread::spawn(move || {
                 let mut buf = [0u8; 4096];
-                while let Ok(n) = m.read(&mut buf) {
-                    if n == 0 {
-                        break;
+                loop {
+                    let mut p = libc::pollfd {
+                        fd: master,
+                        events: libc::POLLIN,
+                        revents: 0,
+                    };
+                    // SAFETY: one pollfd of a descriptor this thread owns.
+                    let ready = unsafe { libc::poll(&mut p, 1, 100) };
+                    if ready <= 0 {
+                        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                            break;
+                        }
+                        continue;
                     }
-                    screen.lock().unwrap().extend_from_slice(&buf[..n]);
+                    match m.read(&mut buf) {
+                        Ok(n) if n > 0 => screen.lock().unwrap().extend_from_slice(&buf[..n]),
+                        _ => break,
+                    }
                 }
             })
         };
         let has = |s: &[u8], pat: &[u8]| s.windows(pat.len()).any(|w| w == pat);
         let t0 = Instant::now();
         while !has(&screen.lock().unwrap(), b"\x1b[?1049h") {
-            assert!(t0.elapsed() < Duration::from_secs(30), "the UI never opened");
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the UI never opened"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
         std::thread::sleep(Duration::from_millis(300));
-        assert!(!cooked(slave), "the UI did not put the terminal in raw mode");
+        assert!(
+            !cooked(slave),
+            "the UI did not put the terminal in raw mode"
+        );
         // SAFETY: signalling our own child.
-        unsafe { libc::kill(child.id() as i32, sig) };
+        unsafe { libc::kill(child.0.id() as i32, sig) };
         let t0 = Instant::now();
         let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
+            if let Some(s) = child.0.try_wait().unwrap() {
                 break s;
             }
-            if t0.elapsed() > Duration::from_secs(10) {
-                let _ = child.kill();
-                panic!("the UI did not exit on signal {sig}");
-            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the UI did not exit on signal {sig}"
+            );
             std::thread::sleep(Duration::from_millis(20));
         };
         let mut err = String::new();
-        child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+        child
+            .0
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
         assert_eq!(
             (status.code(), status.signal()),
             (Some(128 + sig), None),
             "signal {sig}: {err}"
         );
-        assert!(cooked(slave), "signal {sig}: the terminal was left in raw mode");
+        assert!(
+            cooked(slave),
+            "signal {sig}: the terminal was left in raw mode"
+        );
         // SAFETY: closing our slave descriptor ends the reader (EIO on the master).
         unsafe { libc::close(slave) };
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
         reader.join().unwrap();
         let out = screen.lock().unwrap().clone();
         let entered = out.windows(8).position(|w| w == b"\x1b[?1049h").unwrap();

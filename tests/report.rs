@@ -581,7 +581,11 @@ fn ragged_heatmap_inputs_are_errors_item1() {
     let heat = || lcsd(&["report", "heatmap", "--summary", &s, "-o", &o]);
     write(&summary);
     let ok = heat();
-    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
     for (ptr, cut, what) in [
         (
             "/skill_word_map/counts",

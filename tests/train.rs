@@ -259,8 +259,13 @@ fn a_500_step_demo_is_trained_whole_and_the_reinit_schedule_ends() {
         .map(|l| l["iteration"].as_u64().unwrap())
         .collect();
     assert!(!resets.is_empty(), "no code was ever reset");
-    assert!(resets.iter().all(|&i| i <= 15), "resets after the schedule's end: {resets:?}");
-    assert!(log.iter().all(|l| l["mean_run_length"].as_f64().unwrap() >= 1.0));
+    assert!(
+        resets.iter().all(|&i| i <= 15),
+        "resets after the schedule's end: {resets:?}"
+    );
+    assert!(log
+        .iter()
+        .all(|l| l["mean_run_length"].as_f64().unwrap() >= 1.0));
 
     // The paper's unit: 4 whole trajectories per batch, 31 episodes = 8 batches per epoch.
     let out = dir.path().join("traj");
@@ -318,7 +323,10 @@ fn poisoned_checkpoint_is_never_written_item3() {
     // A healthy run of 3 iterations checkpointed, then a diverging update (AdamW moments
     // blown up to huge finite values, or to NaN) on resuming with a checkpoint every iteration:
     // the checkpoint of iteration 3 stays the last one and is named.
-    for (poison, what) in [(1e30f64, "loss of the weights to be checkpointed"), (f64::NAN, "weight ")] {
+    for (poison, what) in [
+        (1e30f64, "loss of the weights to be checkpointed"),
+        (f64::NAN, "weight "),
+    ] {
         let r = dir.path().join(format!("good-then-bad-{poison}"));
         run(&data, &r, cfg(Method::Lcsd, 3), false).unwrap();
         let meta_path = r.join("ckpt/checkpoint.json");
@@ -420,14 +428,21 @@ fn interrupted_swap_is_resumed_not_overwritten_item2() {
         let left = entries(&r);
         let e = run(&data, &r, cfg(Method::Lcsd, to), false).unwrap_err();
         assert!(e.to_string().contains("--resume"), "{name}: {e}");
-        assert_eq!(entries(&r), left, "{name}: the refused fresh run changed it");
+        assert_eq!(
+            entries(&r),
+            left,
+            "{name}: the refused fresh run changed it"
+        );
         let s = run(&data, &r, cfg(Method::Lcsd, to), true).unwrap();
         assert_eq!(s.iterations, to, "{name}: resumed from {before}");
         assert_eq!(entries(&r), ["ckpt"], "{name}");
         assert_eq!(iteration_of(&r.join("ckpt")), to, "{name}");
     }
     let got: Vec<_> = losses(&r).iter().map(strip_time).collect();
-    assert_eq!(got, want, "the resumed runs differ from an uninterrupted one");
+    assert_eq!(
+        got, want,
+        "the resumed runs differ from an uninterrupted one"
+    );
 
     let missing = dir.path().join("missing");
     let e = run(&data, &missing, cfg(Method::Lcsd, 2), true).unwrap_err();
@@ -500,7 +515,13 @@ fn checkpoint_files_and_folders_are_fsynced_item14() {
     let run = dir.path().join("run");
     let log = dir.path().join("strace.txt");
     let o = std::process::Command::new("strace")
-        .args(["-f", "-y", "-e", "trace=fsync,fdatasync,rename,renameat,renameat2", "-o"])
+        .args([
+            "-f",
+            "-y",
+            "-e",
+            "trace=fsync,fdatasync,rename,renameat,renameat2",
+            "-o",
+        ])
         .arg(&log)
         .arg(env!("CARGO_BIN_EXE_lcsd"))
         .args(["train", "--iterations", "2", "--data"])
@@ -519,7 +540,11 @@ fn checkpoint_files_and_folders_are_fsynced_item14() {
             .position(|l| l.contains("fsync(") && l.contains(&format!("<{path}>")))
     };
     let new = format!("{run_s}/ckpt.new");
-    for f in ["model.safetensors", "optimizer.safetensors", "checkpoint.tmp"] {
+    for f in [
+        "model.safetensors",
+        "optimizer.safetensors",
+        "checkpoint.tmp",
+    ] {
         assert!(
             synced(&format!("{new}/{f}")).is_some(),
             "{f} was not fsynced:\n{text}"

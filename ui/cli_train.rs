@@ -62,7 +62,8 @@ pub fn apply_overrides(cfg: TrainConfig, sets: &[String]) -> Result<TrainConfig>
     if sets.is_empty() {
         return Ok(cfg);
     }
-    let mut doc: toml::Table = toml::from_str(&cfg.to_toml()).context("printing the configuration")?;
+    let mut doc: toml::Table =
+        toml::from_str(&cfg.to_toml()).context("printing the configuration")?;
     for s in sets {
         let (key, value) = s
             .split_once('=')

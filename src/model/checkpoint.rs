@@ -183,7 +183,7 @@ pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tens
         ));
     }
     let cfg = ModelConfig::from_stored_json(meta.get("config").map(String::as_str).unwrap_or(""))
-    .map_err(|e| {
+        .map_err(|e| {
         ck(
             path,
             format!("metadata `config` is not a valid model configuration: {e}"),

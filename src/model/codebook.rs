@@ -106,7 +106,9 @@ impl ReinitConfig {
     pub fn validate(&self) -> std::result::Result<(), String> {
         if let Some(f) = self.until_fraction {
             if !(f.is_finite() && f > 0.0 && f <= 1.0) {
-                return Err(format!("`reinit.until_fraction` must be in (0, 1], got {f}"));
+                return Err(format!(
+                    "`reinit.until_fraction` must be in (0, 1], got {f}"
+                ));
             }
         }
         Ok(())
@@ -329,12 +331,19 @@ impl Codebook {
     /// Whether the schedule calls for a reinitialisation check now: `iteration` (1-based) a
     /// multiple of `every`, at most [`ReinitConfig::last_iteration`] of a run of `planned`
     /// steps, and `epoch` (0-based) below `until_epoch`.
-    pub fn reinit_due(cfg: &ReinitConfig, iteration: u64, epoch: u64, planned: Option<u64>) -> bool {
+    pub fn reinit_due(
+        cfg: &ReinitConfig,
+        iteration: u64,
+        epoch: u64,
+        planned: Option<u64>,
+    ) -> bool {
         matches!(cfg.mode, ReinitMode::Lcsd | ReinitMode::Uniform)
             && cfg.every > 0
             && iteration > 0
             && iteration.is_multiple_of(cfg.every)
-            && cfg.last_iteration(planned).is_none_or(|last| iteration <= last)
+            && cfg
+                .last_iteration(planned)
+                .is_none_or(|last| iteration <= last)
             && epoch < cfg.until_epoch
     }
 

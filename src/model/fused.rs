@@ -27,12 +27,12 @@ use super::diffusion::{
 };
 use super::ops::{bias_mish_deriv, mish_forward, mul_inplace};
 use super::optim::FusedAdamW;
+use super::policy::ReconReduction;
 use super::policy::{
     Act, Batch, Losses, Model, ModelConfig, NoiseDraw, SkillId, SkillStats, SkillTracker,
     StepReport,
 };
 use super::rng::ModelRng;
-use super::policy::ReconReduction;
 use super::skill_decoder::{mean_run_length, DecoderSlots};
 use super::{ModelError, Result};
 use candle_core::{CpuStorage, Storage, Tensor};

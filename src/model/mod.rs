@@ -30,21 +30,21 @@ pub mod skill_encoder;
 mod tests;
 
 pub use codebook::{Codebook, CodebookUpdate, ReinitConfig, ReinitEvent, ReinitMode};
-pub use skill_decoder::{DecoderInput, PadMode};
 pub use diffusion::{
     ActionSpec, BetaSchedule, DdimSampler, DdpmSampler, NoiseSchedule, SamplerSpec,
 };
 pub use obs::{
-    Minigrid151, Minigrid151Unit, MinigridOneHot, ObsError, ObsFeatures, ObsSpec, Observation, StateVector,
+    Minigrid151, Minigrid151Unit, MinigridOneHot, ObsError, ObsFeatures, ObsSpec, Observation,
+    StateVector,
 };
 pub use optim::{FusedAdamW, OptimConfig};
 pub use params::ParamStore;
 pub use policy::{
-    ReconReduction, TextInput,
-    Act, Batch, Losses, Method, Model, ModelConfig, NoiseDraw, Policy, SkillId, SkillTracker,
-    StepReport,
+    Act, Batch, Losses, Method, Model, ModelConfig, NoiseDraw, Policy, ReconReduction, SkillId,
+    SkillTracker, StepReport, TextInput,
 };
 pub use rng::ModelRng;
+pub use skill_decoder::{DecoderInput, PadMode};
 
 use std::path::PathBuf;
 

@@ -430,10 +430,7 @@ impl ModelConfig {
         if let Some(r) = obj.get_mut("reinit").and_then(|r| r.as_object_mut()) {
             r.entry("until_fraction").or_insert(serde_json::Value::Null);
         } else {
-            obj.insert(
-                "reinit".into(),
-                serde_json::json!({"until_fraction": null}),
-            );
+            obj.insert("reinit".into(), serde_json::json!({"until_fraction": null}));
         }
     }
 
@@ -1255,8 +1252,9 @@ impl Model {
             let pred = dec.forward(&z_q, &slots)?; // (N, L)
             let recon = match c.recon_reduction {
                 // ‖q(U(z)) − E(l)‖², averaged over the N trajectories
-                ReconReduction::Sum => ((&pred - &batch.text)?.sqr()?.sum_all()?
-                    / batch.num_trajectories() as f64)?,
+                ReconReduction::Sum => {
+                    ((&pred - &batch.text)?.sqr()?.sum_all()? / batch.num_trajectories() as f64)?
+                }
                 ReconReduction::Mean => mse(&pred, &batch.text)?,
             };
             recon_v = scalar(&recon)?;

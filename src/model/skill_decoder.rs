@@ -77,7 +77,10 @@ pub fn select_positions(codes: &[u32], k: usize, mode: DecoderInput) -> Vec<Opti
     match mode {
         DecoderInput::FirstRuns => run_starts(codes, k),
         DecoderInput::EvenRuns => {
-            let starts: Vec<usize> = run_starts(codes, codes.len()).into_iter().flatten().collect();
+            let starts: Vec<usize> = run_starts(codes, codes.len())
+                .into_iter()
+                .flatten()
+                .collect();
             let r = starts.len();
             let mut out: Vec<Option<usize>> = if r <= k {
                 starts.into_iter().map(Some).collect()

@@ -705,8 +705,14 @@ fn configurations_without_the_new_keys_keep_the_old_behaviour() -> R {
     for k in ["recon_reduction", "text_input", "obs", "decoder_input"] {
         o.remove(k);
     }
-    o["reinit"].as_object_mut().unwrap().remove("until_fraction");
-    o["reinit"].as_object_mut().unwrap().remove("until_iteration");
+    o["reinit"]
+        .as_object_mut()
+        .unwrap()
+        .remove("until_fraction");
+    o["reinit"]
+        .as_object_mut()
+        .unwrap()
+        .remove("until_iteration");
     let old = ModelConfig::from_stored_json(&v.to_string())?;
     assert_eq!(old.recon_reduction, ReconReduction::Mean);
     assert_eq!(old.text_input, TextInput::Raw);

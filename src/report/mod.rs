@@ -30,8 +30,8 @@ mod codebook;
 mod curves;
 mod heatmap;
 pub mod input;
-pub mod snapshots;
 mod render;
+pub mod snapshots;
 
 pub use codebook::{codebook_dimensions, codebook_png, codebook_png_bytes};
 pub use curves::{curves_dimensions, curves_png, curves_png_bytes, run_curves, run_label};

@@ -150,7 +150,7 @@ mod tests {
         );
         assert_eq!(pts[1].elapsed_s, Some(60.0));
         assert_eq!(pts[2].elapsed_s, None);
-        let panels = snapshot_curves(&[run.clone()]).unwrap();
+        let panels = snapshot_curves(std::slice::from_ref(&run)).unwrap();
         assert_eq!(panels[0].curves[0].points[0], (2500.0, 25.0));
         assert_eq!(panels[1].curves[0].points, vec![(0.5, 25.0), (1.0, 40.0)]);
         // Bad input names the file.
@@ -160,7 +160,10 @@ mod tests {
         )
         .unwrap();
         let e = run_snapshots(&run).unwrap_err().to_string();
-        assert!(e.contains("iter-00002500") && e.contains("success_rate"), "{e}");
+        assert!(
+            e.contains("iter-00002500") && e.contains("success_rate"),
+            "{e}"
+        );
         assert!(run_snapshots(dir.path()).is_err());
     }
 }

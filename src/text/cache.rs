@@ -69,8 +69,7 @@ pub fn default_cache_dir() -> Option<PathBuf> {
 
 fn read_disk(path: &Path, fingerprint: &str, dim: usize) -> Result<DiskStore, String> {
     let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
-    let (_, meta) =
-        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| e.to_string())?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| e.to_string())?;
     let meta = meta.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some(DISK_FORMAT)
         || meta.get("fingerprint").map(String::as_str) != Some(fingerprint)

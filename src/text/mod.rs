@@ -179,7 +179,12 @@ pub fn load_encoder(spec: &str) -> Result<Box<dyn TextEncoder>, TextError> {
         spec: spec.to_string(),
         reason: reason.to_string(),
     };
-    let trimmed = spec.trim();
+    let expanded = expand_env(spec).map_err(|v| {
+        spec_err(&format!(
+            "the environment variable `{v}` it names is not set (point it at the model folder)"
+        ))
+    })?;
+    let trimmed = expanded.trim();
     if trimmed == "builtin" {
         return Ok(Box::new(HashEncoder::new(DEFAULT_BUILTIN_DIM)));
     }
@@ -216,6 +221,31 @@ pub fn load_encoder(spec: &str) -> Result<Box<dyn TextEncoder>, TextError> {
     Err(spec_err(
         "expected `builtin`, `builtin:DIM`, `bert:PATH`, `clip:PATH` or the path of an existing model folder",
     ))
+}
+
+/// Replaces `${NAME}` in an encoder spec by the environment variable's value, so that a spec
+/// stored in a protocol or a checkpoint (`bert:${LCSD_MINILM_DIR}`) names the model folder on
+/// whichever machine reads it; the checkpoint's fingerprint still checks the weights are the
+/// same. Returns the name of a variable that is not set.
+pub fn expand_env(spec: &str) -> Result<String, String> {
+    let mut out = String::with_capacity(spec.len());
+    let mut rest = spec;
+    while let Some(i) = rest.find("${") {
+        out.push_str(&rest[..i]);
+        let after = &rest[i + 2..];
+        let Some(j) = after.find('}') else {
+            out.push_str(&rest[i..]);
+            return Ok(out);
+        };
+        let name = &after[..j];
+        match std::env::var(name) {
+            Ok(v) if !v.is_empty() => out.push_str(&v),
+            _ => return Err(name.to_string()),
+        }
+        rest = &after[j + 1..];
+    }
+    out.push_str(rest);
+    Ok(out)
 }
 
 /// Cosine similarity of two vectors (0 when either is zero).

@@ -1465,7 +1465,11 @@ fn persistent_cache_encodes_once_across_runs() {
     let second = counting(16);
     let b = EmbeddingCache::persistent(second.clone(), Some(dir.path()));
     let vb: Vec<Vec<f32>> = texts.iter().map(|t| b.get(t).unwrap().to_vec()).collect();
-    assert_eq!(second.texts.load(Ordering::SeqCst), 0, "re-encoded stored texts");
+    assert_eq!(
+        second.texts.load(Ordering::SeqCst),
+        0,
+        "re-encoded stored texts"
+    );
     assert_eq!(va, vb);
     b.get("go to the blue box").unwrap();
     assert_eq!(second.texts.load(Ordering::SeqCst), 1);
@@ -1480,4 +1484,23 @@ fn persistent_cache_encodes_once_across_runs() {
     // The built-in encoder is not worth a file.
     let d = EmbeddingCache::persistent(Arc::new(HashEncoder::new(8)), Some(dir.path()));
     assert!(d.disk_path().is_none());
+}
+
+#[test]
+fn encoder_specs_expand_environment_variables() {
+    std::env::set_var("LCSD_TEST_ENC_DIM", "12");
+    assert_eq!(
+        expand_env("builtin:${LCSD_TEST_ENC_DIM}").unwrap(),
+        "builtin:12"
+    );
+    assert_eq!(
+        load_encoder("builtin:${LCSD_TEST_ENC_DIM}").unwrap().dim(),
+        12
+    );
+    assert_eq!(expand_env("bert:/a/b").unwrap(), "bert:/a/b");
+    let e = load_encoder("bert:${LCSD_TEST_SURELY_UNSET_VAR}")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("LCSD_TEST_SURELY_UNSET_VAR"), "{e}");
 }

@@ -146,7 +146,11 @@ impl Slots {
     /// The folders that exist, for messages ("ckpt/, ckpt.old/").
     fn describe(&self) -> String {
         let mut v = vec![];
-        for (name, s) in [(CKPT, self.ckpt), (CKPT_NEW, self.new), (CKPT_OLD, self.old)] {
+        for (name, s) in [
+            (CKPT, self.ckpt),
+            (CKPT_NEW, self.new),
+            (CKPT_OLD, self.old),
+        ] {
             match s {
                 Slot::Absent => {}
                 Slot::Incomplete => v.push(format!("{name}/ (incomplete)")),
@@ -242,7 +246,7 @@ pub fn check_fresh(run: &Path) -> Result<()> {
         return Ok(());
     }
     Err(TrainError::Mismatch(format!(
-        "{} already holds a training run ({}); pass --resume to continue it, discard it explicitly (--overwrite) or choose another --out",
+        "{} already holds a training run ({}); pass --resume to continue it, or choose another --out (to start afresh here, delete those folders first)",
         run.display(),
         s.describe()
     )))
@@ -486,10 +490,7 @@ impl MetricsLog {
     pub fn write_line(&mut self, value: &serde_json::Value) -> Result<()> {
         let mut line = value.to_string().into_bytes();
         line.push(b'\n');
-        let n = self
-            .file
-            .write(&line)
-            .map_err(io(&self.path, "writing"))?;
+        let n = self.file.write(&line).map_err(io(&self.path, "writing"))?;
         if n < line.len() {
             // A short write (disk full): finish it if the system lets us; a partial last line
             // is dropped by the next resume.
@@ -615,12 +616,12 @@ mod tests {
             }
             let got = recover(run).unwrap();
             assert_eq!(got.as_ref().map(|d| iteration(d)), want, "{name}");
-            if want.is_some() {
+            if let Some(w) = want {
                 assert_eq!(names(run), [CKPT], "{name}");
                 assert!(seen.is_some(), "{name}");
                 assert_eq!(
                     std::fs::read_to_string(run.join(CKPT).join("model.safetensors")).unwrap(),
-                    format!("w{}", want.unwrap()),
+                    format!("w{w}"),
                     "{name}: the weights must travel with their checkpoint.json"
                 );
             } else {

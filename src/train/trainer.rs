@@ -57,7 +57,10 @@ pub enum TrainError {
     Candle(#[from] candle_core::Error),
     /// Training diverged. Nothing from this iteration on was checkpointed; `checkpoint` is
     /// the last checkpoint written before it (folder and iteration), if any.
-    #[error("iteration {iteration}: {what} is not finite ({value}); training stopped, {}", last_good(checkpoint))]
+    #[error(
+        "iteration {iteration}: {what} is not finite ({value}); training stopped, {}",
+        last_good(checkpoint)
+    )]
     NonFinite {
         iteration: u64,
         what: String,
@@ -296,18 +299,27 @@ fn check_saveable(
         checkpoint: last.clone(),
     };
     if let Some((name, i, v)) = first_non_finite(&model.checkpoint_tensors()?)? {
-        return Err(fail(format!("weight {name}[{i}] of the checkpoint to be saved"), v));
+        return Err(fail(
+            format!("weight {name}[{i}] of the checkpoint to be saved"),
+            v,
+        ));
     }
     let st: Vec<(String, candle_core::Tensor)> = opt.state_tensors()?.into_iter().collect();
     if let Some((name, i, v)) = first_non_finite(&st)? {
-        return Err(fail(format!("optimizer state {name}[{i}] of the checkpoint to be saved"), v));
+        return Err(fail(
+            format!("optimizer state {name}[{i}] of the checkpoint to be saved"),
+            v,
+        ));
     }
     let Some(probe) = probe else {
         return Ok(());
     };
     let mut rng = ModelRng::new(step_seed(seed, iteration) ^ 0x00C4_EC4B_0000_0001);
     let l = model.loss(probe, &mut rng)?;
-    let total = l.total.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?;
+    let total = l
+        .total
+        .to_dtype(candle_core::DType::F32)?
+        .to_scalar::<f32>()?;
     for (what, v) in [
         ("total", total),
         ("diffusion", l.ddpm),
@@ -368,12 +380,14 @@ fn save_snapshot(out: &Path, model: &Model, meta: &CheckpointMeta) -> Result<Pat
     }
     std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
     model.save(tmp.join("model.safetensors"))?;
+    super::rundir::sync_file(&tmp.join("model.safetensors"))?;
     let json = serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
     write_atomic(&tmp.join("checkpoint.json"), &json)?;
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(io(&dir, "replacing"))?;
     }
     std::fs::rename(&tmp, &dir).map_err(io(&dir, "moving the snapshot into place"))?;
+    super::rundir::sync_dir(&root)?;
     Ok(dir)
 }
 
@@ -621,7 +635,14 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             on_progress(&p);
             let snapshot_due = cfg.snapshot_every.is_some_and(|n| iteration % n == 0);
             if snapshot_due || iteration % cfg.checkpoint_every == 0 {
-                check_saveable(&model, &opt, probe.as_ref(), cfg.seed, iteration, &last_ckpt)?;
+                check_saveable(
+                    &model,
+                    &opt,
+                    probe.as_ref(),
+                    cfg.seed,
+                    iteration,
+                    &last_ckpt,
+                )?;
             }
             if snapshot_due {
                 let (e, bi) = if batch_in_epoch >= batches.len() {
@@ -650,7 +671,14 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         batch_in_epoch = 0;
     }
     metrics.sync()?;
-    check_saveable(&model, &opt, probe.as_ref(), cfg.seed, iteration, &last_ckpt)?;
+    check_saveable(
+        &model,
+        &opt,
+        probe.as_ref(),
+        cfg.seed,
+        iteration,
+        &last_ckpt,
+    )?;
     let ckpt = save_checkpoint(
         &opts.out,
         &model,
