@@ -445,3 +445,66 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
         );
     }
 }
+
+/// Issue 10 item 6: `lcsd check` without `--data` fails (non-zero, the loader's message) on a
+/// checkpoint with a NaN weight (naming the tensor) and on one whose weights do not match the
+/// SHA-256 its checkpoint.json records; the intact copy passes.
+#[test]
+fn check_refuses_corrupt_weights_item6() {
+    let dir = tempfile::tempdir().unwrap();
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
+    let ck = dir.path().join("ck");
+    std::fs::create_dir(&ck).unwrap();
+    for f in ["checkpoint.json", "model.safetensors"] {
+        std::fs::copy(sample.join(f), ck.join(f)).unwrap();
+    }
+    let weights = ck.join("model.safetensors");
+    let healthy = std::fs::read(&weights).unwrap();
+    let ck_s = ck.to_str().unwrap();
+    let check = || lcsd(&["check", "--checkpoint", ck_s, "--episodes", "1"]);
+
+    // Record the weights' hash, as a checkpoint written now does: the intact copy passes.
+    let meta_path = ck.join("checkpoint.json");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
+    meta["weights"] =
+        serde_json::json!([lcsd::train::WeightFile::of(&ck, "model.safetensors").unwrap()]);
+    std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
+    let o = check();
+    assert!(o.status.success(), "{}", text(&o));
+
+    // One flipped exponent bit: refused by the hash.
+    let header = u64::from_le_bytes(healthy[..8].try_into().unwrap()) as usize;
+    let mut flipped = healthy.clone();
+    flipped[8 + header + 3] ^= 0x40;
+    std::fs::write(&weights, &flipped).unwrap();
+    let o = check();
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("model.safetensors is ") && text(&o).contains("changed or is corrupt"),
+        "{}",
+        text(&o)
+    );
+
+    // A NaN weight in an old-style checkpoint (no hash): refused naming the tensor.
+    meta.as_object_mut().unwrap().remove("weights");
+    std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
+    std::fs::write(&weights, &healthy).unwrap();
+    let model = lcsd::model::Model::load(&weights).unwrap();
+    let (name, t) = model.named_tensors().into_iter().next().unwrap();
+    let mut v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    v[3] = f32::NAN;
+    let bad = candle_core::Tensor::from_vec(v, t.dims(), &candle_core::Device::Cpu).unwrap();
+    candle_core::Var::from_tensor(&t)
+        .unwrap()
+        .set(&bad)
+        .unwrap();
+    model.save(&weights).unwrap();
+    let o = check();
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains(&format!("tensor `{name}`")) && text(&o).contains("non-finite"),
+        "{}",
+        text(&o)
+    );
+}

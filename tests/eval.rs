@@ -29,6 +29,17 @@ fn sample() -> PathBuf {
 }
 
 /// A checkpoint of `method` after a few iterations on the sample, in `dir/run`.
+/// Records the current `model.safetensors` of checkpoint folder `ckpt` in its checkpoint.json,
+/// as training would have: a test that swaps in other weights reaches the check after the hash.
+fn rehash_weights(ckpt: &Path) {
+    let path = ckpt.join("checkpoint.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["weights"] =
+        serde_json::json!([lcsd::train::WeightFile::of(ckpt, "model.safetensors").unwrap()]);
+    std::fs::write(&path, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+}
+
 fn tiny_run(dir: &Path, method: &str) -> PathBuf {
     let run = dir.join("run");
     let o = lcsd(&[
@@ -234,6 +245,7 @@ fn a_checkpoint_for_another_observation_space_is_refused() {
         .unwrap()
         .save(run.join("ckpt/model.safetensors"))
         .unwrap();
+    rehash_weights(&run.join("ckpt"));
     let o = lcsd(&["eval", "--checkpoint", p(&run), "--episodes", "2"]);
     assert!(!o.status.success());
     let t = text(&o);

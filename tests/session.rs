@@ -49,6 +49,17 @@ fn lisa_ckpt() -> &'static Path {
     C.get_or_init(|| trained(Method::DiffusionLisa, "builtin"))
 }
 
+/// Records the current `model.safetensors` of checkpoint folder `ckpt` in its checkpoint.json,
+/// as training would have: a test that swaps in other weights reaches the check after the hash.
+fn rehash_weights(ckpt: &Path) {
+    let path = ckpt.join("checkpoint.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    m["weights"] =
+        serde_json::json!([lcsd::train::WeightFile::of(ckpt, "model.safetensors").unwrap()]);
+    std::fs::write(&path, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+}
+
 fn q(p: &Path) -> String {
     quote(&p.to_string_lossy())
 }
@@ -266,6 +277,7 @@ fn bad_checkpoints_are_clear_errors_and_the_session_stays_usable() {
         .unwrap()
         .save(shapes.join("model.safetensors"))
         .unwrap();
+    rehash_weights(&shapes);
     fails(
         &mut s,
         &format!("load checkpoint {}", q(&shapes)),
@@ -293,6 +305,7 @@ fn bad_checkpoints_are_clear_errors_and_the_session_stays_usable() {
         .unwrap()
         .save(lorel.join("model.safetensors"))
         .unwrap();
+    rehash_weights(&lorel);
     fails(
         &mut s,
         &format!("load checkpoint {}", q(&lorel)),

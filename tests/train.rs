@@ -333,6 +333,9 @@ fn poisoned_checkpoint_is_never_written_item3() {
         let mut meta: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
         meta["config"]["checkpoint_every"] = 1.into();
+        // The optimizer file is rewritten below: drop its recorded hash (an old-style
+        // checkpoint.json), so that resuming reaches the diverging update.
+        meta.as_object_mut().unwrap().remove("weights");
         std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
         let opt_path = r.join("ckpt/optimizer.safetensors");
         let st = candle_core::safetensors::load(&opt_path, &candle_core::Device::Cpu).unwrap();
@@ -562,4 +565,150 @@ fn checkpoint_files_and_folders_are_fsynced_item14() {
             .any(|l| l.contains("fsync(") && l.contains(&format!("<{run_s}>"))),
         "the run folder was not fsynced after publishing:\n{text}"
     );
+}
+
+/// Sets value `index` of weight `name` of the checkpoint file `path` to NaN (metadata kept).
+fn poison_weight(path: &Path, name: &str, index: usize) {
+    let model = lcsd::model::Model::load(path).unwrap();
+    let (_, t) = model
+        .named_tensors()
+        .into_iter()
+        .find(|(n, _)| n == name)
+        .unwrap();
+    let mut v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    v[index] = f32::NAN;
+    let bad = candle_core::Tensor::from_vec(v, t.dims(), &candle_core::Device::Cpu).unwrap();
+    candle_core::Var::from_tensor(&t)
+        .unwrap()
+        .set(&bad)
+        .unwrap();
+    model.save(path).unwrap();
+}
+
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn write_json(path: &Path, v: &serde_json::Value) {
+    std::fs::write(path, serde_json::to_vec_pretty(v).unwrap()).unwrap();
+}
+
+/// Issue 10 item 6: checkpoint.json records the SHA-256 and size of each weight file and every
+/// loader (evaluation, `--resume`) refuses a changed file naming it; a weight that is not finite
+/// is refused naming the tensor and index, with or without a recorded hash; an old-style
+/// checkpoint.json without hashes (and the bundled sample checkpoint) still loads.
+#[test]
+fn corrupt_weights_are_refused_item6() {
+    use lcsd::eval::LoadedCheckpoint;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let r = dir.path().join("run");
+    run(&data, &r, cfg(Method::Lcsd, 3), false).unwrap();
+    let ckpt = r.join("ckpt");
+    let meta_path = ckpt.join("checkpoint.json");
+    let healthy_meta = read_json(&meta_path);
+
+    // The hashes recorded are those of the files.
+    let weights = healthy_meta["weights"].as_array().unwrap();
+    let names: Vec<&str> = weights
+        .iter()
+        .map(|w| w["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["model.safetensors", "optimizer.safetensors"]);
+    for w in weights {
+        let f = lcsd::train::WeightFile::of(&ckpt, w["name"].as_str().unwrap()).unwrap();
+        assert_eq!(serde_json::to_value(&f).unwrap(), *w);
+    }
+    LoadedCheckpoint::load(&r).unwrap();
+    let model_path = ckpt.join("model.safetensors");
+    let healthy = std::fs::read(&model_path).unwrap();
+
+    // One flipped exponent bit in the data area of model.safetensors: refused by its hash.
+    let header = u64::from_le_bytes(healthy[..8].try_into().unwrap()) as usize;
+    let mut flipped = healthy.clone();
+    flipped[8 + header + 3] ^= 0x40;
+    std::fs::write(&model_path, &flipped).unwrap();
+    let e = LoadedCheckpoint::load(&r)
+        .err()
+        .expect("flipped bit loaded");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("model.safetensors is ")
+            && msg.contains("but checkpoint.json records")
+            && msg.contains("the file was changed or is corrupt"),
+        "{msg}"
+    );
+    let e = run(&data, &r, cfg(Method::Lcsd, 5), true).unwrap_err();
+    assert!(
+        e.to_string().contains("the file was changed or is corrupt"),
+        "{e}"
+    );
+    std::fs::write(&model_path, &healthy).unwrap();
+
+    // A changed optimizer file is refused by --resume.
+    let opt_path = ckpt.join("optimizer.safetensors");
+    let opt = std::fs::read(&opt_path).unwrap();
+    let mut bad = opt.clone();
+    let last = bad.len() - 1;
+    bad[last] ^= 0x01;
+    std::fs::write(&opt_path, &bad).unwrap();
+    let e = run(&data, &r, cfg(Method::Lcsd, 5), true).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("optimizer.safetensors is ") && msg.contains("changed or is corrupt"),
+        "{msg}"
+    );
+    std::fs::write(&opt_path, &opt).unwrap();
+
+    // A NaN weight is refused naming the tensor, even with a hash that matches it, and in an
+    // old-style checkpoint.json without hashes.
+    poison_weight(&model_path, "skill.encoder.0.weight", 7);
+    let mut m = healthy_meta.clone();
+    m["weights"][0] =
+        serde_json::to_value(lcsd::train::WeightFile::of(&ckpt, "model.safetensors").unwrap())
+            .unwrap();
+    write_json(&meta_path, &m);
+    for old_style in [false, true] {
+        if old_style {
+            m.as_object_mut().unwrap().remove("weights");
+            write_json(&meta_path, &m);
+        }
+        let e = LoadedCheckpoint::load(&r).err().expect("NaN weight loaded");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("tensor `skill.encoder.0.weight`")
+                && msg.contains("non-finite")
+                && msg.contains("index 7"),
+            "{msg}"
+        );
+        let e = run(&data, &r, cfg(Method::Lcsd, 5), true).unwrap_err();
+        assert!(e.to_string().contains("skill.encoder.0.weight"), "{e}");
+    }
+
+    // An old-style checkpoint.json (no hashes) of healthy weights loads and resumes.
+    std::fs::write(&model_path, &healthy).unwrap();
+    let mut m = healthy_meta.clone();
+    m.as_object_mut().unwrap().remove("weights");
+    write_json(&meta_path, &m);
+    LoadedCheckpoint::load(&r).unwrap();
+    let s = run(&data, &r, cfg(Method::Lcsd, 4), true).unwrap();
+    assert_eq!(s.iterations, 4);
+    assert!(read_json(&meta_path)["weights"].is_array());
+
+    // Snapshots record the hash of their weights.
+    let mut c = cfg(Method::Lcsd, 2);
+    c.snapshot_every = Some(2);
+    let r2 = dir.path().join("snap");
+    run(&data, &r2, c, false).unwrap();
+    let snap = r2.join("snapshots/iter-00000002");
+    let w = &read_json(&snap.join("checkpoint.json"))["weights"];
+    assert_eq!(w.as_array().unwrap().len(), 1);
+    assert_eq!(w[0]["name"], "model.safetensors");
+    LoadedCheckpoint::load(&snap).unwrap();
+
+    // The bundled sample checkpoint records its weights' hash, and it matches.
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
+    let w = &read_json(&sample.join("checkpoint.json"))["weights"];
+    assert_eq!(w[0]["name"], "model.safetensors");
+    LoadedCheckpoint::load(&sample).unwrap();
 }

@@ -24,6 +24,7 @@ impl LoadedCheckpoint {
     /// (its fingerprint must match the one the checkpoint records).
     pub fn load(path: &Path) -> Result<LoadedCheckpoint> {
         let (dir, meta) = CheckpointMeta::load(path)?;
+        meta.verify_weight_file(&dir, "model.safetensors")?;
         let model = Model::load(dir.join("model.safetensors"))?;
         let cache = load_checkpoint_encoder(&meta)?;
         let policy = model.policy()?.with_fused_threads(1);

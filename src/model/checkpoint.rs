@@ -196,7 +196,37 @@ pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tens
         let t = view
             .load(&Device::Cpu)
             .map_err(|e| ck(path, format!("tensor `{name}`: {e}")))?;
+        if let Some((i, v)) = first_non_finite(&view, &t)? {
+            return Err(ck(
+                path,
+                format!(
+                    "tensor `{name}` holds a non-finite value ({v}) at flat index {i}: the weights are corrupt (a diverged training or a damaged file)"
+                ),
+            ));
+        }
         tensors.insert(name, t);
     }
     Ok((cfg, tensors))
+}
+
+/// The first value of a stored tensor that is not finite (flat index, value): one pass over the
+/// little-endian bytes for F32, a conversion for the other float types; integers pass.
+fn first_non_finite(
+    view: &safetensors::tensor::TensorView<'_>,
+    t: &Tensor,
+) -> Result<Option<(usize, f64)>> {
+    match view.dtype() {
+        safetensors::Dtype::F32 => Ok(view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .enumerate()
+            .find(|(_, x)| !x.is_finite())
+            .map(|(i, x)| (i, x as f64))),
+        _ if t.dtype().is_float() => {
+            let v = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+            Ok(v.iter().position(|x| !x.is_finite()).map(|i| (i, v[i])))
+        }
+        _ => Ok(None),
+    }
 }

@@ -12,6 +12,9 @@ pub struct SnapshotPoint {
     pub iteration: u64,
     /// Training wall-clock seconds when the snapshot was taken (None: not in the log).
     pub elapsed_s: Option<f64>,
+    /// Transitions trained on up to the snapshot, estimated from the logged batches (the mean
+    /// logged batch size up to it times its iteration; None: not in the log).
+    pub transitions: Option<f64>,
     pub success_rate: f64,
     pub episodes: u64,
 }
@@ -32,16 +35,35 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
         source,
     })?;
     let mut elapsed = std::collections::HashMap::new();
+    // (iteration, batch transitions) of every logged line, in log order.
+    let mut batches: Vec<(u64, f64)> = Vec::new();
     let log = run.join("metrics.jsonl");
     if let Ok(text) = std::fs::read_to_string(&log) {
+        // `elapsed_s` restarts from 0 when a run is resumed: add up the sittings.
+        let (mut offset, mut prev) = (0.0, 0.0);
         for line in text.lines() {
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
                 if let (Some(i), Some(e)) = (v["iteration"].as_u64(), v["elapsed_s"].as_f64()) {
-                    elapsed.insert(i, e);
+                    if e < prev {
+                        offset += prev;
+                    }
+                    prev = e;
+                    elapsed.insert(i, offset + e);
+                }
+                if let (Some(i), Some(t)) = (v["iteration"].as_u64(), v["transitions"].as_f64()) {
+                    batches.push((i, t));
                 }
             }
         }
     }
+    let transitions_at = |it: u64| -> Option<f64> {
+        let seen: Vec<f64> = batches
+            .iter()
+            .filter(|(i, _)| *i <= it)
+            .map(|(_, t)| *t)
+            .collect();
+        (!seen.is_empty()).then(|| seen.iter().sum::<f64>() / seen.len() as f64 * it as f64)
+    };
     let mut out = Vec::new();
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
@@ -64,6 +86,7 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
         out.push(SnapshotPoint {
             iteration: it,
             elapsed_s: elapsed.get(&it).copied(),
+            transitions: transitions_at(it),
             success_rate: rate,
             episodes: v["episodes"].as_u64().unwrap_or(0),
         });
@@ -78,10 +101,12 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
     Ok(out)
 }
 
-/// Two panels: success (%) against optimizer steps and against training minutes, one curve per
-/// run (named by [`super::run_label`]).
+/// Three panels: success (%) against optimizer steps, against transitions trained on (which
+/// puts batches of different units on one axis) and against training minutes, one curve per run
+/// (named by [`super::run_label`]).
 pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> {
     let mut by_steps = Vec::new();
+    let mut by_transitions = Vec::new();
     let mut by_minutes = Vec::new();
     for run in runs {
         let pts = run_snapshots(run)?;
@@ -91,6 +116,13 @@ pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError>
             points: pts
                 .iter()
                 .map(|p| (p.iteration as f64, 100.0 * p.success_rate))
+                .collect(),
+        });
+        by_transitions.push(Curve {
+            name: name.clone(),
+            points: pts
+                .iter()
+                .filter_map(|p| p.transitions.map(|t| (t / 1e6, 100.0 * p.success_rate)))
                 .collect(),
         });
         by_minutes.push(Curve {
@@ -108,6 +140,13 @@ pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError>
             log_y: false,
             curves: by_steps,
             x_label: Some("optimizer steps".into()),
+        },
+        CurvePanel {
+            title: "success vs transitions trained on".into(),
+            y_label: "success (%)".into(),
+            log_y: false,
+            curves: by_transitions,
+            x_label: Some("transitions (millions, from the logged batches)".into()),
         },
         CurvePanel {
             title: "success vs training time".into(),
@@ -140,7 +179,12 @@ mod tests {
         std::fs::create_dir_all(run.join("snapshots/iter-00010000")).unwrap();
         std::fs::write(
             run.join("metrics.jsonl"),
-            "{\"iteration\":2500,\"elapsed_s\":30.0}\n{\"iteration\":5000,\"elapsed_s\":60.0}\n",
+            concat!(
+                "{\"iteration\":2500,\"elapsed_s\":30.0,\"transitions\":100}\n",
+                // resumed after 40 s: the clock restarts
+                "{\"iteration\":3000,\"elapsed_s\":40.0,\"transitions\":100}\n",
+                "{\"iteration\":5000,\"elapsed_s\":20.0,\"transitions\":400}\n",
+            ),
         )
         .unwrap();
         let pts = run_snapshots(&run).unwrap();
@@ -152,7 +196,11 @@ mod tests {
         assert_eq!(pts[2].elapsed_s, None);
         let panels = snapshot_curves(std::slice::from_ref(&run)).unwrap();
         assert_eq!(panels[0].curves[0].points[0], (2500.0, 25.0));
-        assert_eq!(panels[1].curves[0].points, vec![(0.5, 25.0), (1.0, 40.0)]);
+        // transitions: 2500 x 100 and 5000 x mean(100, 100, 400)
+        assert_eq!(pts[0].transitions, Some(250_000.0));
+        assert_eq!(pts[1].transitions, Some(1_000_000.0));
+        assert_eq!(panels[1].curves[0].points[1], (1.0, 40.0));
+        assert_eq!(panels[2].curves[0].points, vec![(0.5, 25.0), (1.0, 40.0)]);
         // Bad input names the file.
         std::fs::write(
             run.join("snapshots/iter-00002500/eval/summary.json"),

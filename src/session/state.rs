@@ -1665,6 +1665,7 @@ pub(crate) fn load_checkpoint_dir(path: &Path) -> R<LoadedCheckpoint> {
             weights.display()
         ));
     }
+    meta.verify_weight_file(&dir, "model.safetensors")?;
     let model = Model::load(&weights)?;
     let policy = model.policy()?.with_fused_threads(1);
     let cfg = &policy.cfg;

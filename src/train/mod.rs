@@ -10,5 +10,5 @@ pub use batch::{BatchLimit, TrajBatch, TrajBatcher, TrajSlice};
 pub use config::TrainConfig;
 pub use trainer::{
     resolve_ckpt_dir, train, CheckpointMeta, DataId, EncoderId, Progress, TrainError, TrainOptions,
-    TrainSummary,
+    TrainSummary, WeightFile,
 };

@@ -148,6 +148,43 @@ pub struct CheckpointMeta {
     pub lcsd_version: String,
     /// The last step's figures (losses, codes used, perplexity, MI).
     pub last: Option<serde_json::Value>,
+    /// SHA-256 and size of each weight file of the folder (`model.safetensors`, and
+    /// `optimizer.safetensors` where written), checked by [`CheckpointMeta::verify_weight_file`]
+    /// before the file is used. Checkpoints written before it was recorded have none and load
+    /// unchecked (their tensors are still checked finite).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<Vec<WeightFile>>,
+}
+
+/// A weight file of a checkpoint folder as it was written.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WeightFile {
+    /// File name inside the checkpoint folder (`model.safetensors`).
+    pub name: String,
+    /// SHA-256 of its bytes, lowercase hex.
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+impl WeightFile {
+    /// Hashes `dir/name` as it is on disk now.
+    pub fn of(dir: &Path, name: &str) -> Result<WeightFile> {
+        let path = dir.join(name);
+        let bytes = crate::vfs::read(&path).map_err(io(&path, "reading the weights"))?;
+        Ok(WeightFile {
+            name: name.to_string(),
+            sha256: sha256_hex(&bytes),
+            bytes: bytes.len() as u64,
+        })
+    }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 impl CheckpointMeta {
@@ -178,6 +215,33 @@ impl CheckpointMeta {
             });
         }
         Ok((dir, meta))
+    }
+
+    /// Checks `dir/name` (a weight file of this checkpoint folder) against the SHA-256 and size
+    /// `checkpoint.json` records for it: every loader calls this before reading the file. A
+    /// checkpoint that records none (written before hashes were) passes unchecked.
+    pub fn verify_weight_file(&self, dir: &Path, name: &str) -> Result<()> {
+        let Some(want) = self
+            .weights
+            .as_ref()
+            .and_then(|w| w.iter().find(|f| f.name == name))
+        else {
+            return Ok(());
+        };
+        let found = WeightFile::of(dir, name)?;
+        if found.sha256 != want.sha256 || found.bytes != want.bytes {
+            return Err(TrainError::Config {
+                path: dir.join(name),
+                msg: format!(
+                    "{name} is {} bytes / sha256 {}… but checkpoint.json records {} bytes / sha256 {}…: the file was changed or is corrupt",
+                    found.bytes,
+                    short(&found.sha256),
+                    want.bytes,
+                    short(&want.sha256)
+                ),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -361,8 +425,15 @@ fn save_checkpoint(
             }
         })?;
         rundir::sync_file(&opt_path)?;
+        let meta = CheckpointMeta {
+            weights: Some(vec![
+                WeightFile::of(new, "model.safetensors")?,
+                WeightFile::of(new, "optimizer.safetensors")?,
+            ]),
+            ..meta.clone()
+        };
         let json =
-            serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
+            serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
         write_atomic(&new.join("checkpoint.json"), &json)
     })
 }
@@ -381,7 +452,11 @@ fn save_snapshot(out: &Path, model: &Model, meta: &CheckpointMeta) -> Result<Pat
     std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
     model.save(tmp.join("model.safetensors"))?;
     super::rundir::sync_file(&tmp.join("model.safetensors"))?;
-    let json = serde_json::to_vec_pretty(meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
+    let meta = CheckpointMeta {
+        weights: Some(vec![WeightFile::of(&tmp, "model.safetensors")?]),
+        ..meta.clone()
+    };
+    let json = serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
     write_atomic(&tmp.join("checkpoint.json"), &json)?;
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(io(&dir, "replacing"))?;
@@ -489,6 +564,8 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         let stop = (cfg.epochs, cfg.max_iterations, cfg.max_minutes);
         cfg = meta.config.clone();
         (cfg.epochs, cfg.max_iterations, cfg.max_minutes) = stop;
+        meta.verify_weight_file(&dir, "model.safetensors")?;
+        meta.verify_weight_file(&dir, "optimizer.safetensors")?;
         model = Model::load(dir.join("model.safetensors"))?;
         opt = model.optimizer()?;
         let st = candle_core::safetensors::load(
@@ -559,6 +636,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                 batch_in_epoch,
                 lcsd_version: env!("CARGO_PKG_VERSION").to_string(),
                 last: last.as_ref().and_then(|r| serde_json::to_value(r).ok()),
+                weights: None,
             }
         };
     let mut stopped_by = "epochs";
@@ -644,20 +722,16 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                     &last_ckpt,
                 )?;
             }
+            // Where the next step starts: (epoch, batch within it).
+            let (e, bi) = if batch_in_epoch >= batches.len() {
+                (epoch + 1, 0)
+            } else {
+                (epoch, batch_in_epoch)
+            };
             if snapshot_due {
-                let (e, bi) = if batch_in_epoch >= batches.len() {
-                    (epoch + 1, 0)
-                } else {
-                    (epoch, batch_in_epoch)
-                };
                 save_snapshot(&opts.out, &model, &meta_for(iteration, e, bi, &last, &cfg))?;
             }
             if iteration % cfg.checkpoint_every == 0 {
-                let (e, bi) = if batch_in_epoch >= batches.len() {
-                    (epoch + 1, 0)
-                } else {
-                    (epoch, batch_in_epoch)
-                };
                 let written = save_checkpoint(
                     &opts.out,
                     &model,
