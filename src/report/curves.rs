@@ -472,8 +472,15 @@ fn draw_panel(
             root.draw(&PathElement::new(sm, col.stroke_width(2 * k as u32)))
                 .map_err(draw_err)?;
         } else if !px.is_empty() {
-            root.draw(&PathElement::new(px, col.stroke_width(2 * k as u32)))
+            // Few points: segment by segment, so that a sharp zig-zag (points nearly on one
+            // vertical) cannot grow a mitre spike out of the panel.
+            for w in px.windows(2) {
+                root.draw(&PathElement::new(
+                    w.to_vec(),
+                    col.stroke_width(2 * k as u32),
+                ))
                 .map_err(draw_err)?;
+            }
         }
     }
     Ok(())
