@@ -1168,18 +1168,8 @@ struct TrainDone {
 const TRAIN_DONE: &str = "train_done.json";
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    let tmp = path.with_file_name(name);
-    let mut f =
-        std::fs::File::create(&tmp).map_err(|e| file_err(&tmp, format!("creating: {e}")))?;
-    f.write_all(bytes)
-        .and_then(|_| f.sync_all())
-        .map_err(|e| file_err(&tmp, format!("writing: {e}")))?;
-    std::fs::rename(&tmp, path).map_err(|e| file_err(path, format!("renaming into place: {e}")))
+    // The evaluator's: temporary file beside it, fsync, rename.
+    Ok(crate::eval::rollout::write_atomic(path, bytes)?)
 }
 
 /// What a run's `metrics.jsonl` says: wall time over its sessions (each session's clock starts

@@ -712,7 +712,8 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             last = Some(report);
             on_progress(&p);
             let snapshot_due = cfg.snapshot_every.is_some_and(|n| iteration % n == 0);
-            if snapshot_due || iteration % cfg.checkpoint_every == 0 {
+            let checkpoint_due = iteration % cfg.checkpoint_every == 0;
+            if snapshot_due || checkpoint_due {
                 check_saveable(
                     &model,
                     &opt,
@@ -721,24 +722,20 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                     iteration,
                     &last_ckpt,
                 )?;
-            }
-            // Where the next step starts: (epoch, batch within it).
-            let (e, bi) = if batch_in_epoch >= batches.len() {
-                (epoch + 1, 0)
-            } else {
-                (epoch, batch_in_epoch)
-            };
-            if snapshot_due {
-                save_snapshot(&opts.out, &model, &meta_for(iteration, e, bi, &last, &cfg))?;
-            }
-            if iteration % cfg.checkpoint_every == 0 {
-                let written = save_checkpoint(
-                    &opts.out,
-                    &model,
-                    &opt,
-                    &meta_for(iteration, e, bi, &last, &cfg),
-                )?;
-                last_ckpt = Some((written, iteration));
+                // Where the next step starts: (epoch, batch within it).
+                let (e, bi) = if batch_in_epoch >= batches.len() {
+                    (epoch + 1, 0)
+                } else {
+                    (epoch, batch_in_epoch)
+                };
+                let meta = meta_for(iteration, e, bi, &last, &cfg);
+                if snapshot_due {
+                    save_snapshot(&opts.out, &model, &meta)?;
+                }
+                if checkpoint_due {
+                    let written = save_checkpoint(&opts.out, &model, &opt, &meta)?;
+                    last_ckpt = Some((written, iteration));
+                }
             }
         }
         epoch += 1;
