@@ -1346,6 +1346,7 @@ fn run_cell(
                     out: run_dir.clone(),
                     config: plan.train_config(method, cell.seed),
                     resume: resume_at.is_some(),
+                    overwrite: false,
                 },
                 &mut |p| {
                     if p.iteration % 10 == 0 || p.iteration == p.total_iterations {

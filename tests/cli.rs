@@ -508,3 +508,276 @@ fn check_refuses_corrupt_weights_item6() {
         text(&o)
     );
 }
+
+/// `lcsd ARGS` in `cwd` with the file size limit set to `bytes`, as a full disk would stop a
+/// write: SIGXFSZ ignored (the write fails, an error) or not (the process is killed).
+fn lcsd_limited(cwd: &Path, args: &[&str], bytes: u64, kill: bool) -> Output {
+    use std::os::unix::process::CommandExt;
+    let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+    c.args(args).current_dir(cwd);
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        c.pre_exec(move || {
+            let none = libc::rlimit {
+                rlim_cur: 0,
+                rlim_max: 0,
+            };
+            let lim = libc::rlimit {
+                rlim_cur: bytes,
+                rlim_max: bytes,
+            };
+            libc::setrlimit(libc::RLIMIT_CORE, &none);
+            libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
+            if !kill {
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            }
+            Ok(())
+        });
+    }
+    c.output().expect("run lcsd")
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// Issue 10 item 11: a `gen` killed while writing leaves its hidden temporary data file; the
+/// next `gen` into that folder removes it (the process is gone) and says so. A `gen` whose
+/// write fails (the disk is full) removes its own temporary file before reporting the error.
+#[test]
+fn killed_gen_leftovers_are_removed_by_the_next_gen_item11() {
+    let dir = tempfile::tempdir().unwrap();
+    let gen = [
+        "gen",
+        "--level",
+        "GoToLocal",
+        "--threads",
+        "1",
+        "--out",
+        "ds",
+    ];
+    let with = |n: &'static str| {
+        let mut v = gen.to_vec();
+        v.extend(["--episodes", n]);
+        v
+    };
+    let ds = dir.path().join("ds");
+    // Killed by SIGXFSZ part-way through the data file.
+    let o = lcsd_limited(dir.path(), &with("200"), 16_000, true);
+    assert!(!o.status.success(), "{}", text(&o));
+    let left = names(&ds);
+    assert_eq!(left.len(), 1, "{left:?}");
+    assert!(left[0].starts_with(".data.safetensors.tmp."), "{left:?}");
+    // An error instead of a kill: nothing is left, not even a 0-byte file.
+    std::fs::remove_file(ds.join(&left[0])).unwrap();
+    let o = lcsd_limited(dir.path(), &with("200"), 16_000, false);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("data.safetensors"), "{}", text(&o));
+    assert!(names(&ds).is_empty(), "{:?}", names(&ds));
+    // Killed again, then a gen that completes: the leftover is removed and reported.
+    lcsd_limited(dir.path(), &with("200"), 16_000, true);
+    let stale = names(&ds);
+    assert_eq!(stale.len(), 1, "{stale:?}");
+    let o = Command::new(env!("CARGO_BIN_EXE_lcsd"))
+        .args(with("5"))
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains(&format!("removed ds/{}", stale[0])) && t.contains("no longer runs"),
+        "{t}"
+    );
+    assert_eq!(names(&ds), ["data.safetensors", "manifest.json"]);
+}
+
+/// Issue 10 item 11: a checkpoint save that fails (the disk is full) leaves no partial
+/// `ckpt.new/` and no temporary file; `--resume` into a folder that does not exist is an
+/// error that creates nothing.
+#[test]
+fn failed_checkpoint_save_leaves_no_partial_ckpt_new_item11() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let data_s = data.to_str().unwrap();
+    // The weights (megabytes) cannot be written; config.toml and the log can.
+    let args = [
+        "train",
+        "--data",
+        data_s,
+        "--out",
+        "run",
+        "--iterations",
+        "1",
+    ];
+    let o = lcsd_limited(dir.path(), &args, 200_000, false);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("ckpt.new"), "{}", text(&o));
+    let left = names(&dir.path().join("run"));
+    assert_eq!(left, ["config.toml", "metrics.jsonl"], "{}", text(&o));
+    let o = lcsd(&[
+        "train",
+        "--data",
+        data_s,
+        "--resume",
+        "--iterations",
+        "1",
+        "--out",
+        dir.path().join("missing").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("does not exist"), "{}", text(&o));
+    assert!(!dir.path().join("missing").exists());
+}
+
+/// Issue 10 item 12: `gen` refuses a seed range past the largest u64 (it would wrap around to
+/// seeds 0..), naming the seed and the number of episodes, before generating anything.
+#[test]
+fn gen_refuses_seeds_past_u64_max_item12() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let o = lcsd(&[
+        "gen",
+        "--level",
+        "GoToLocal",
+        "--seed",
+        "18446744073709551610",
+        "--episodes",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(
+        t.contains("seed 18446744073709551610") && t.contains("episodes 10"),
+        "{t}"
+    );
+    assert!(!out.exists());
+    // The last seed itself is fine.
+    let o = lcsd(&[
+        "gen",
+        "--level",
+        "GoToLocal",
+        "--seed",
+        "18446744073709551613",
+        "--episodes",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let m = lcsd::data::Dataset::open(&out).unwrap().manifest().clone();
+    let seeds: Vec<u64> = m.seeds.iter().collect();
+    assert_eq!(seeds, [18446744073709551613, 18446744073709551614]);
+}
+
+/// Issue 10 item 12: `babyai replay` compares a record's `outcome`, `num_steps`, `env_class`
+/// and `level` with what the replay did and fails naming the field, expected and got.
+#[test]
+fn replay_checks_outcome_num_steps_env_class_and_level_item12() {
+    let dir = tempfile::tempdir().unwrap();
+    let bytes = std::fs::read(fixture("GoToLocal.detailed.jsonl.gz")).unwrap();
+    let mut s = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&bytes[..]), &mut s).unwrap();
+    let good: serde_json::Value = serde_json::from_str(s.lines().next().unwrap()).unwrap();
+    let n = good["num_steps"].as_u64().unwrap();
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit, String); 5] = [
+        (
+            "outcome",
+            |r| r["outcome"] = "truncated".into(),
+            "outcome: expected \"truncated\", got \"success\"".into(),
+        ),
+        (
+            "num_steps",
+            |r| r["num_steps"] = (r["num_steps"].as_u64().unwrap() + 3).into(),
+            format!("num_steps: expected {}, got {n}", n + 3),
+        ),
+        (
+            "env_class",
+            |r| r["env_class"] = "PutNextLocal".into(),
+            "env_class: expected \"GoToLocal\"".into(),
+        ),
+        (
+            "level (another layout)",
+            |r| r["level"] = "BabyAI-BossLevel-v0".into(),
+            "level: expected BabyAI-BossLevel-v0 (3x3 rooms of size 8)".into(),
+        ),
+        (
+            "level (unknown)",
+            |r| r["level"] = "BabyAI-Nope-v0".into(),
+            "level: expected a BabyAI gym id".into(),
+        ),
+    ];
+    let path = dir.path().join("r.jsonl");
+    let p = path.to_str().unwrap();
+    std::fs::write(&path, format!("{good}\n")).unwrap();
+    for driver in ["bot", "recorded"] {
+        let o = lcsd(&["babyai", "replay", "--actions", driver, p]);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    for (name, edit, want) in cases {
+        let mut r = good.clone();
+        edit(&mut r);
+        std::fs::write(&path, format!("{r}\n")).unwrap();
+        for driver in ["bot", "recorded"] {
+            let o = lcsd(&["babyai", "replay", "--actions", driver, p]);
+            assert!(!o.status.success(), "{name} ({driver}): {}", text(&o));
+            assert!(
+                text(&o).contains(&want),
+                "{name} ({driver}): want {want:?} in\n{}",
+                text(&o)
+            );
+        }
+    }
+}
+
+/// Issue 10 item 13: with an output that cannot be written (here a file where the folder
+/// should be; a read-only folder behaves the same), `gen` and `eval` fail at once naming the
+/// path, not after generating or rolling out everything.
+#[test]
+fn gen_and_eval_fail_at_once_on_an_unwritable_out_item13() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("file");
+    std::fs::write(&file, "x").unwrap();
+    let out = file.join("out");
+    let out_s = out.to_str().unwrap();
+    let t0 = std::time::Instant::now();
+    // A million demonstrations would take minutes.
+    let o = lcsd(&[
+        "gen",
+        "--level",
+        "GoToLocal",
+        "--episodes",
+        "1000000",
+        "--out",
+        out_s,
+    ]);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains(out_s), "{}", text(&o));
+    assert!(t0.elapsed().as_secs() < 20, "gen failed late");
+    let t0 = std::time::Instant::now();
+    for samplers in ["ddim:10", "ddpm,ddim:10"] {
+        let o = lcsd(&[
+            "eval",
+            "--checkpoint",
+            "sample_data/ckpt-gotoseq",
+            "--episodes",
+            "100000",
+            "--sampler",
+            samplers,
+            "--out",
+            out_s,
+        ]);
+        assert!(!o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains(out_s), "{}", text(&o));
+    }
+    assert!(t0.elapsed().as_secs() < 40, "eval failed late");
+    assert!(!file.join("out").exists());
+}

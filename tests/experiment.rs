@@ -371,6 +371,7 @@ fn an_interrupted_training_run_resumes_from_its_checkpoint() {
             out: run_dir.clone(),
             config: cfg,
             resume: false,
+            overwrite: false,
         },
         &mut |_| {},
     )

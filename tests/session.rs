@@ -32,6 +32,7 @@ fn trained(method: Method, encoder: &str) -> PathBuf {
             out: out.clone(),
             config: c,
             resume: false,
+            overwrite: false,
         },
         &mut |_| {},
     )

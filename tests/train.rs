@@ -55,6 +55,7 @@ fn run(
             out: out.to_path_buf(),
             config: c,
             resume,
+            overwrite: false,
         },
         &mut |_| {},
     )
@@ -538,15 +539,20 @@ fn checkpoint_files_and_folders_are_fsynced_item14() {
     let calls: Vec<&str> = text.lines().collect();
     let run_s = run.display().to_string();
     let synced = |path: &str| {
+        // `PREFIX*`: any file whose path starts with PREFIX (temporary files carry a pid).
+        let want = match path.strip_suffix('*') {
+            Some(prefix) => format!("<{prefix}"),
+            None => format!("<{path}>"),
+        };
         calls
             .iter()
-            .position(|l| l.contains("fsync(") && l.contains(&format!("<{path}>")))
+            .position(|l| l.contains("fsync(") && l.contains(&want))
     };
     let new = format!("{run_s}/ckpt.new");
     for f in [
         "model.safetensors",
         "optimizer.safetensors",
-        "checkpoint.tmp",
+        ".checkpoint.json.tmp.*",
     ] {
         assert!(
             synced(&format!("{new}/{f}")).is_some(),
@@ -711,4 +717,131 @@ fn corrupt_weights_are_refused_item6() {
     let w = &read_json(&sample.join("checkpoint.json"))["weights"];
     assert_eq!(w[0]["name"], "model.safetensors");
     LoadedCheckpoint::load(&sample).unwrap();
+}
+
+/// Issue 10 item 12: an observation outside the MiniGrid encoding (value 255) is refused before
+/// anything is written, with the message `stats` gives for it (one shared check), even when
+/// training would stop before reaching that episode.
+#[test]
+fn train_refuses_out_of_range_observations_item12() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut out = generate_demos(
+        &GenConfig {
+            level: Level::from_name("GoToLocal").unwrap(),
+            episodes: 20,
+            seed: 0,
+            threads: 1,
+        },
+        &|| {},
+    )
+    .unwrap();
+    let last = out.episodes.len() - 1;
+    out.episodes[last].images[0][3 * 5] = 255; // object channel of cell 5
+    let mut w = DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"));
+    for e in &out.episodes {
+        w.push(e).unwrap();
+    }
+    let data = dir.path().join("data");
+    w.finish(&data).unwrap();
+    let ds = lcsd::data::Dataset::open(&data).unwrap();
+    let want = lcsd::model::obs::check_dataset_observations(&ds).unwrap_err();
+    assert!(
+        want.contains(&format!("episode {last}"))
+            && want.contains("object value 255 at cell 5 is out of range"),
+        "{want}"
+    );
+    let r = dir.path().join("r");
+    let e = run(&data, &r, cfg(Method::Lcsd, 1), false).unwrap_err();
+    assert_eq!(e.to_string(), want);
+    assert!(!r.join("ckpt").exists() && !r.join("metrics.jsonl").exists());
+}
+
+/// Issue 10 item 12: `--resume` checks the configuration stored in checkpoint.json as a fresh
+/// one is checked, before using it or writing it back to config.toml.
+#[test]
+fn resume_validates_the_stored_config_item12() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let r = dir.path().join("r");
+    run(&data, &r, cfg(Method::Lcsd, 2), false).unwrap();
+    let ck = r.join("ckpt/checkpoint.json");
+    let mut v = read_json(&ck);
+    v["config"]["checkpoint_every"] = serde_json::json!(0);
+    write_json(&ck, &v);
+    let config_before = std::fs::read(r.join("config.toml")).unwrap();
+    let e = run(&data, &r, cfg(Method::Lcsd, 4), true)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("checkpoint.json") && e.contains("checkpoint_every"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read(r.join("config.toml")).unwrap(),
+        config_before,
+        "the invalid configuration was written back"
+    );
+    assert_eq!(iteration_of(&r.join("ckpt")), 2);
+}
+
+/// `train --overwrite`: the run in --out (checkpoints in every state of the swap, snapshots,
+/// metrics) is discarded under the lock and a fresh run starts, identical to one in an empty
+/// folder; without it the refusal names both --resume and --overwrite.
+#[test]
+fn train_overwrite_discards_the_old_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), 20);
+    let clean = dir.path().join("clean");
+    run(&data, &clean, cfg(Method::Lcsd, 3), false).unwrap();
+    let want: Vec<_> = losses(&clean).iter().map(strip_time).collect();
+    let r = dir.path().join("r");
+    let mut c = cfg(Method::Lcsd, 5);
+    c.snapshot_every = Some(5);
+    c.seed = 7;
+    run(&data, &r, c, false).unwrap();
+    assert!(r.join("snapshots/iter-00000005").exists());
+    // An interrupted swap too: a complete ckpt.new beside ckpt.
+    copy_dir(&r.join("ckpt"), &r.join("ckpt.new"));
+    let e = run(&data, &r, cfg(Method::Lcsd, 3), false)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--resume") && e.contains("--overwrite"), "{e}");
+    let opts = |resume: bool| TrainOptions {
+        data: data.clone(),
+        out: r.clone(),
+        config: cfg(Method::Lcsd, 3),
+        resume,
+        overwrite: true,
+    };
+    let e = train(&opts(true), &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("--resume") && e.contains("--overwrite"), "{e}");
+    assert_eq!(
+        entries(&r),
+        ["ckpt", "ckpt.new"],
+        "a refused run changed it"
+    );
+    // Held by another training: refused, nothing discarded.
+    let lock = lcsd::train::rundir::RunLock::acquire(&r).unwrap();
+    let e = train(&opts(false), &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("another process"), "{e}");
+    assert_eq!(entries(&r), ["ckpt", "ckpt.new"]);
+    drop(lock);
+    let s = train(&opts(false), &mut |_| {}).unwrap();
+    assert_eq!(s.iterations, 3);
+    assert_eq!(entries(&r), ["ckpt"]);
+    assert_eq!(iteration_of(&r.join("ckpt")), 3);
+    assert!(
+        !r.join("snapshots").exists(),
+        "the old run's snapshots were kept"
+    );
+    let got: Vec<_> = losses(&r).iter().map(strip_time).collect();
+    assert_eq!(got, want, "not a fresh run");
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
 }

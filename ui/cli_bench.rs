@@ -18,7 +18,7 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
         /// Thread counts (comma-separated; default: 1 and all cores).
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_delimiter = ',', value_parser = lcsd::limits::parse_threads)]
         threads: Vec<usize>,
         /// Print JSON (the default; accepted for symmetry with `bench env --json`).
         #[arg(long)]
@@ -41,7 +41,7 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 5)]
         repeats: usize,
         /// Thread counts (comma-separated; default: 1 and all cores).
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_delimiter = ',', value_parser = lcsd::limits::parse_threads)]
         threads: Vec<usize>,
         /// Print JSON (the default prints JSON too, plus a table on stderr).
         #[arg(long)]

@@ -14,7 +14,7 @@ pub struct GenArgs {
     #[arg(long)]
     pub level: String,
     /// Number of level seeds to run: seeds SEED .. SEED+EPISODES.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = 1000, value_parser = lcsd::limits::parse_episodes)]
     pub episodes: u64,
     /// First level seed (training seeds must lie outside the evaluation range [1e9, 2e9)).
     #[arg(long, default_value_t = 0)]
@@ -23,7 +23,7 @@ pub struct GenArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Worker threads (0 = all cores). The dataset is the same for any thread count.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = lcsd::limits::parse_threads)]
     pub threads: usize,
     /// Replace an existing dataset in OUT.
     #[arg(long)]
@@ -59,6 +59,8 @@ pub fn gen(a: GenArgs) -> Result<ExitCode> {
         seed: a.seed,
         threads: a.threads,
     };
+    // Refused before anything is generated: --seed + --episodes past u64::MAX.
+    let end = cfg.seed_end()?;
     let threads = if a.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
@@ -69,7 +71,7 @@ pub fn gen(a: GenArgs) -> Result<ExitCode> {
         a.episodes,
         level.gym_id(),
         a.seed,
-        a.seed + a.episodes
+        end
     );
     let pb = ProgressBar::new(a.episodes);
     pb.set_style(

@@ -37,7 +37,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub level: Option<String>,
     /// Number of episodes (per sampler).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = lcsd::limits::parse_episodes_usize)]
     pub episodes: usize,
     /// Evaluation seed S: picks the level seeds and the diffusion noise.
     #[arg(long, default_value_t = 0)]
@@ -61,7 +61,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Worker threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = lcsd::limits::parse_threads)]
     pub threads: usize,
     /// Stop words of the skill-word map, comma-separated; default: the, a, to (+ go for GoToSeq).
     #[arg(long)]
@@ -305,14 +305,15 @@ fn print_summary(s: &EvalSummary) {
 }
 
 fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec_pretty(v)?)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+    lcsd::tmpfile::write_atomic(path, &serde_json::to_vec_pretty(v)?)?;
     Ok(())
 }
 
 pub fn stats(a: StatsArgs) -> Result<ExitCode> {
+    // An unwritable --out fails now, not after the analysis.
+    if let Some(out) = &a.out {
+        lcsd::tmpfile::check_writable_file(out)?;
+    }
     let stop = a.stop_words.as_deref().map(StopWords::parse);
     let (json, text): (serde_json::Value, Box<dyn Fn()>) = match (&a.data, &a.eval) {
         (Some(data), None) => {
@@ -375,7 +376,10 @@ pub fn stats(a: StatsArgs) -> Result<ExitCode> {
             let stop_list: Vec<String> = stop.words().map(String::from).collect();
             match &s.codebook {
                 Some(cb) => {
-                    let (cs, map) = skill_stats(&s.records, cb.num_codes(), &stop);
+                    let (cs, map) =
+                        skill_stats(&s.records, cb.num_codes(), &stop).with_context(|| {
+                            path.with_file_name(EPISODES_FILE).display().to_string()
+                        })?;
                     let mi = map.mutual_information_bits();
                     let json = serde_json::json!({
                         "eval": path.display().to_string(),

@@ -63,7 +63,7 @@ struct RunArgs {
     #[arg(long, value_delimiter = ',')]
     seeds: Option<Vec<u64>>,
     /// Evaluation threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = lcsd::limits::parse_threads)]
     threads: usize,
     /// List the cells still to do, with a time guess from finished rows, and stop.
     #[arg(long)]
@@ -241,9 +241,8 @@ fn run_cells(a: RunArgs) -> Result<ExitCode> {
 }
 
 fn write_file(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("md.tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+    // A temporary file beside it, removed again if the write fails.
+    lcsd::tmpfile::write_atomic(path, text.as_bytes())?;
     Ok(())
 }
 

@@ -78,28 +78,38 @@ pub fn headless_hint() -> String {
     .join("\n")
 }
 
+/// Runs the script one line at a time: each command is read, run and printed before the next
+/// line is read, so commands piped in from a program (`--script -`) run as they arrive. A line
+/// longer than [`lcsd::limits::MAX_SCRIPT_LINE_BYTES`] is an error naming the line.
 fn run_script(script: &str, pre: &[String], json: bool) -> Result<ExitCode> {
-    let lines: Vec<String> = if script == "-" {
-        std::io::stdin()
-            .lock()
-            .lines()
-            .collect::<std::io::Result<_>>()
-            .context("reading the script from standard input")?
+    let reader: Box<dyn BufRead> = if script == "-" {
+        Box::new(std::io::stdin().lock())
     } else {
-        std::fs::read_to_string(script)
-            .with_context(|| format!("reading the script {script}"))?
-            .lines()
-            .map(str::to_string)
-            .collect()
+        let f =
+            std::fs::File::open(script).with_context(|| format!("reading the script {script}"))?;
+        Box::new(std::io::BufReader::new(f))
     };
+    let lines = lcsd::limits::BoundedLines::new(
+        reader,
+        lcsd::limits::MAX_SCRIPT_LINE_BYTES,
+        "MAX_SCRIPT_LINE_BYTES",
+    );
     let mut session = Session::new();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     let all = pre
         .iter()
-        .map(|l| (0usize, l.as_str()))
-        .chain(lines.iter().enumerate().map(|(i, l)| (i + 1, l.as_str())));
-    for (lineno, line) in all {
+        .map(|l| Ok((0usize, l.clone())))
+        .chain(lines.map(|l| l.map(|l| (l.number, l.text.trim_end_matches('\r').to_string()))));
+    for item in all {
+        let (lineno, line) = match item {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("error: {script}:{}: {}", e.line, e.kind);
+                return Ok(ExitCode::from(1));
+            }
+        };
+        let line = line.as_str();
         if lcsd::session::is_comment(line) {
             continue;
         }
@@ -144,7 +154,7 @@ pub struct CheckArgs {
     #[arg(long)]
     pub level: Option<String>,
     /// Rollouts for the success check (on level seeds outside the training seeds).
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = lcsd::limits::parse_episodes_usize)]
     pub episodes: usize,
     /// First level seed of the rollouts.
     #[arg(long, default_value_t = lcsd::data::DEFAULT_EVAL_SEED_START)]

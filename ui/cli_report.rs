@@ -131,7 +131,7 @@ fn short_level(level: &str) -> String {
 }
 
 fn run_level(dir: &Path) -> Option<String> {
-    let s = std::fs::read_to_string(dir.join("ckpt").join("checkpoint.json")).ok()?;
+    let s = lcsd::limits::read_json_file_bounded(&dir.join("ckpt").join("checkpoint.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&s).ok()?;
     v.get("data")?.get("level")?.as_str().map(short_level)
 }
@@ -174,7 +174,8 @@ fn summary_beside(episodes: &Path) -> Result<Option<EvalSummary>> {
         return Ok(None);
     }
     // The episodes are read separately (and may be a different file name).
-    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let text = lcsd::limits::read_json_file_bounded(&p)
+        .with_context(|| format!("reading {}", p.display()))?;
     let s: EvalSummary = serde_json::from_str(&text)
         .with_context(|| format!("{}: not an evaluation summary", p.display()))?;
     Ok(Some(s))
@@ -187,18 +188,29 @@ fn from_episodes(
 ) -> Result<Evaluated> {
     let records = read_episodes(path)?;
     let summary = summary_beside(path)?;
-    let num_codes = match (
+    let (num_codes, key) = match (
         num_codes,
         summary.as_ref().and_then(|s| s.codebook.as_ref()),
     ) {
-        (Some(m), _) => m,
-        (None, Some(cb)) => cb.num_codes(),
-        (None, None) => records
-            .iter()
-            .flat_map(|r| r.skills.iter().map(|s| s.0 as usize + 1))
-            .max()
-            .unwrap_or(0),
+        (Some(m), _) => (m, "--num-codes".to_string()),
+        (None, Some(cb)) => (
+            cb.num_codes(),
+            format!(
+                "{}: codebook.counts (entries)",
+                path.with_file_name(SUMMARY_FILE).display()
+            ),
+        ),
+        (None, None) => (
+            records
+                .iter()
+                .flat_map(|r| r.skills.iter().map(|s| s.0 as usize + 1))
+                .max()
+                .unwrap_or(0),
+            format!("{}: the largest skill id + 1", path.display()),
+        ),
     };
+    // The skill-word map holds a row per code: bounded before it is allocated.
+    check_num_codes(&key, num_codes)?;
     if records.iter().all(|r| r.skills.is_empty()) {
         bail!(
             "{}: the episodes have no skills (a method without a codebook, e.g. lang-diffusion): no skill map or codebook chart to draw",
@@ -213,7 +225,8 @@ fn from_episodes(
         (None, Some(s)) => StopWords::for_level(&s.level),
         (None, None) => StopWords::parse("the,a,to"),
     };
-    let (codebook, map) = skill_stats(&records, num_codes, &stop);
+    let (codebook, map) =
+        skill_stats(&records, num_codes, &stop).with_context(|| path.display().to_string())?;
     Ok(Evaluated {
         summary,
         map,
@@ -235,6 +248,10 @@ fn from_summary(path: &Path) -> Result<Evaluated> {
             path.display()
         );
     };
+    check_num_codes(
+        &format!("{}: skill_word_map.num_codes", path.display()),
+        map.num_codes,
+    )?;
     check_summary_map(path, &map, &codebook)?;
     Ok(Evaluated {
         episodes: s.episodes,
@@ -243,6 +260,18 @@ fn from_summary(path: &Path) -> Result<Evaluated> {
         map,
         codebook,
     })
+}
+
+/// A codebook size read from `key` (a flag or a file's field): at most
+/// [`lcsd::limits::MAX_NUM_CODES`].
+fn check_num_codes(key: &str, num_codes: usize) -> Result<()> {
+    lcsd::limits::check_count(
+        key,
+        num_codes as u64,
+        lcsd::limits::MAX_NUM_CODES as u64,
+        "MAX_NUM_CODES",
+    )?;
+    Ok(())
 }
 
 /// A summary's skill-word map must be `num_codes` rows of one count per word, and its codebook

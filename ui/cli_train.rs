@@ -26,6 +26,10 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Discard the run in --out (its checkpoints, snapshots and metrics log) and start afresh.
+    /// Without it, training into a folder that holds a run is refused.
+    #[arg(long, conflicts_with = "resume")]
+    pub overwrite: bool,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -94,8 +98,12 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("--method: {e}"))?;
     let cfg = match &a.config {
         Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let text = lcsd::limits::read_to_string_bounded(
+                p,
+                lcsd::limits::MAX_CONFIG_FILE_BYTES,
+                "MAX_CONFIG_FILE_BYTES",
+            )
+            .with_context(|| format!("reading {}", p.display()))?;
             let mut c = TrainConfig::from_toml(&text)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
             c.model.method = method;
@@ -153,7 +161,14 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         out: a.out.clone(),
         config: cfg,
         resume: a.resume,
+        overwrite: a.overwrite,
     };
+    if a.overwrite && lcsd::train::rundir::newest_complete(&a.out).is_some() {
+        eprintln!(
+            "--overwrite: discarding the run in {} (checkpoints, snapshots, metrics log)",
+            a.out.display()
+        );
+    }
     let summary = train(&opts, &mut |p| {
         if pb.length() != Some(p.total_iterations) {
             pb.set_length(p.total_iterations);

@@ -516,6 +516,10 @@ fn check_below(values: &[u8], limit: u8, tensor: &str, path: &Path) -> Result<()
 /// Parses the safetensors header of `bytes` (the whole data file) and validates every tensor of
 /// the schema: presence, dtype, shape, offsets, value ranges and UTF-8.
 fn parse_layout(bytes: &[u8], path: &Path) -> Result<Layout, DataError> {
+    crate::limits::check_safetensors_header(bytes).map_err(|reason| DataError::SafeTensors {
+        path: path.to_path_buf(),
+        reason,
+    })?;
     let (n, meta) = SafeTensors::read_metadata(bytes).map_err(|e| DataError::SafeTensors {
         path: path.to_path_buf(),
         reason: describe(e),

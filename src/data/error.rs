@@ -246,6 +246,13 @@ pub enum DataError {
         /// The dataset directory.
         path: PathBuf,
     },
+
+    /// Generation settings that cannot be carried out (a seed range past `u64::MAX`).
+    #[error("{reason}")]
+    InvalidSettings {
+        /// What is wrong, naming the settings.
+        reason: String,
+    },
 }
 
 impl DataError {

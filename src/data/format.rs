@@ -9,10 +9,9 @@
 //! full, killed) before the final renames leaves the old dataset as it was.
 
 use std::borrow::Cow;
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use safetensors::tensor::TensorInfo;
 use safetensors::Dtype;
@@ -23,6 +22,7 @@ use super::episode::{NUM_ACTIONS, NUM_DIRECTIONS};
 use super::error::DataError;
 use super::manifest::{EvalSeedPolicy, Manifest, SeedSet, TensorSpec};
 use super::manifest::{DATA_FILE, FORMAT_NAME, FORMAT_VERSION, MANIFEST_FILE};
+use crate::tmpfile::TempFile;
 
 /// Tensor `observations`: `U8 (N, 7, 7, 3)`.
 pub const T_OBSERVATIONS: &str = "observations";
@@ -263,6 +263,8 @@ impl DatasetWriter {
         }
 
         std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, "creating", e))?;
+        // What a killed writer left here (its whole data file, maybe) goes before we add more.
+        crate::tmpfile::sweep_stale(dir);
         if std::fs::symlink_metadata(&manifest_path).is_ok() && !self.overwrite {
             return Err(DataError::AlreadyExists {
                 path: dir.to_path_buf(),
@@ -341,9 +343,7 @@ impl DatasetWriter {
             .collect();
 
         // The new files are written beside the old dataset, which stays whole until both are.
-        let data_tmp = write_staged(dir, &data_path, |w| {
-            write_safetensors(w, &tensors, &data_path)
-        })?;
+        let data_tmp = write_staged(&data_path, |w| write_safetensors(w, &tensors, &data_path))?;
         let (data_bytes, data_sha256) = (data_tmp.bytes, data_tmp.sha256.clone());
         drop(tensors);
 
@@ -374,7 +374,7 @@ impl DatasetWriter {
                 path: manifest_path.clone(),
                 source,
             })?;
-        let manifest_tmp = write_staged(dir, &manifest_path, |w| {
+        let manifest_tmp = write_staged(&manifest_path, |w| {
             w.write_all(&json)
                 .and_then(|()| w.write_all(b"\n"))
                 .map_err(|e| DataError::io(&manifest_path, "writing", e))
@@ -500,22 +500,6 @@ impl<W: Write> Write for HashWriter<W> {
     }
 }
 
-/// A temporary file beside its destination, removed on drop unless renamed into place.
-struct TempFile {
-    path: PathBuf,
-    armed: bool,
-}
-
-impl Drop for TempFile {
-    fn drop(&mut self) {
-        if self.armed {
-            let _ = std::fs::remove_file(&self.path);
-        }
-    }
-}
-
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
 /// A fsynced temporary file waiting to be renamed into place (removed if dropped before).
 struct Staged {
     tmp: TempFile,
@@ -526,38 +510,25 @@ struct Staged {
 
 impl Staged {
     /// Renames the file over `dest` and fsyncs `dir`.
-    fn commit(mut self, dir: &Path, dest: &Path) -> Result<(), DataError> {
-        std::fs::rename(&self.tmp.path, dest)
-            .map_err(|e| DataError::io(dest, "renaming into place", e))?;
-        self.tmp.armed = false;
+    fn commit(self, dir: &Path, dest: &Path) -> Result<(), DataError> {
+        self.tmp
+            .commit(dest)
+            .map_err(|e| DataError::io(&e.path, e.action, e.err))?;
         sync_dir(dir)
     }
 }
 
-/// Writes the future content of `dest`: `body` writes into a temporary file in `dir`, which is
-/// then flushed and fsynced; [`Staged::commit`] renames it into place.
+/// Writes the future content of `dest`: `body` writes into a temporary file beside it, which is
+/// then flushed and fsynced; [`Staged::commit`] renames it into place. On any error the
+/// temporary file is removed.
 // On wasm32 (the web explorer, which never writes datasets) `File` is a stub without `Drop`.
 #[cfg_attr(target_arch = "wasm32", allow(clippy::drop_non_drop))]
 fn write_staged(
-    dir: &Path,
     dest: &Path,
     body: impl FnOnce(&mut dyn Write) -> Result<(), DataError>,
 ) -> Result<Staged, DataError> {
-    let name = dest
-        .file_name()
-        .map_or_else(|| "file".into(), |n| n.to_string_lossy().into_owned());
-    let (file, tmp) = loop {
-        let path = dir.join(format!(
-            ".{name}.tmp.{}.{}",
-            std::process::id(),
-            TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-        ));
-        match OpenOptions::new().write(true).create_new(true).open(&path) {
-            Ok(f) => break (f, TempFile { path, armed: true }),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(DataError::io(&path, "creating", e)),
-        }
-    };
+    let (tmp, file) =
+        TempFile::create_for(dest).map_err(|e| DataError::io(&e.path, e.action, e.err))?;
     let mut w = HashWriter {
         inner: BufWriter::with_capacity(1 << 20, file),
         hasher: Sha256::new(),
@@ -571,9 +542,9 @@ fn write_staged(
     } = w;
     let file: File = inner
         .into_inner()
-        .map_err(|e| DataError::io(&tmp.path, "writing", e.into_error()))?;
+        .map_err(|e| DataError::io(tmp.path(), "writing", e.into_error()))?;
     file.sync_all()
-        .map_err(|e| DataError::io(&tmp.path, "syncing", e))?;
+        .map_err(|e| DataError::io(tmp.path(), "syncing", e))?;
     drop(file);
     Ok(Staged {
         tmp,

@@ -21,6 +21,23 @@ pub struct GenConfig {
     pub threads: usize,
 }
 
+impl GenConfig {
+    /// The end (exclusive) of the seed range, `seed + episodes`; an error naming both when that
+    /// is past `u64::MAX` (the seeds would wrap around to 0).
+    pub fn seed_end(&self) -> Result<u64, super::error::DataError> {
+        self.seed.checked_add(self.episodes).ok_or_else(|| {
+            super::error::DataError::InvalidSettings {
+                reason: format!(
+                    "seed {} + episodes {} is past the largest seed {} (the seeds would wrap around to 0); choose a smaller seed or fewer episodes",
+                    self.seed,
+                    self.episodes,
+                    u64::MAX
+                ),
+            }
+        })
+    }
+}
+
 /// A seed whose episode was not kept.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct FailedSeed {
@@ -76,8 +93,10 @@ pub fn generate_demos(
         .num_threads(cfg.threads)
         .build()?;
     let level = cfg.level;
+    // A range past u64::MAX is refused by `write_bot_dataset`; here it only stops at the end.
+    let episodes = cfg.episodes.min(u64::MAX - cfg.seed);
     let results: Vec<Result<Episode, FailedSeed>> = pool.install(|| {
-        (0..cfg.episodes)
+        (0..episodes)
             .into_par_iter()
             .map_init(
                 || None::<Bot>,
@@ -120,6 +139,10 @@ pub struct BotDatasetSummary {
 
 /// Generates `cfg`'s bot demonstrations and writes them as a dataset in `out` (atomically; an
 /// existing dataset there is replaced only with `overwrite`). `on_done` is called once per seed.
+///
+/// Before any episode is generated, the seed range is checked (it must not pass `u64::MAX` nor
+/// meet the evaluation seeds) and `out` is created and checked writable, so that these fail at
+/// once rather than after the generation.
 pub fn write_bot_dataset(
     cfg: &GenConfig,
     out: &std::path::Path,
@@ -132,14 +155,37 @@ pub fn write_bot_dataset(
     } else {
         cfg.threads
     };
+    let end = cfg.seed_end()?;
+    // Every episode is held in memory until the dataset is written (see `crate::limits`).
+    crate::limits::check_count(
+        "episodes",
+        cfg.episodes,
+        crate::limits::MAX_EPISODES,
+        "MAX_EPISODES",
+    )
+    .and_then(|()| crate::limits::check_threads("threads", cfg.threads))
+    .map_err(|e| super::error::DataError::InvalidSettings {
+        reason: e.to_string(),
+    })?;
+    let mut meta = DatasetMeta::new(cfg.level.gym_id(), "expert-bot");
+    let p = &meta.eval_seed_policy;
+    if cfg.episodes > 0 && cfg.seed < p.end && p.start < end {
+        return Err(super::error::DataError::SeedOverlap {
+            path: out.to_path_buf(),
+            seed: cfg.seed.max(p.start),
+            start: p.start,
+            end: p.end,
+        });
+    }
+    crate::tmpfile::check_writable_dir(out)
+        .map_err(|e| super::error::DataError::io(&e.path, e.action, e.err))?;
     let t0 = std::time::Instant::now();
     let gen = generate_demos(cfg, on_done).map_err(|e| {
         super::error::DataError::io(out, "starting worker threads", std::io::Error::other(e))
     })?;
     let generation_seconds = t0.elapsed().as_secs_f64();
     let steps: usize = gen.episodes.iter().map(|e| e.actions.len()).sum();
-    let (first, last) = (cfg.seed, cfg.seed + cfg.episodes);
-    let mut meta = DatasetMeta::new(cfg.level.gym_id(), "expert-bot");
+    let (first, last) = (cfg.seed, end);
     meta.seed_note = format!(
         "level seeds {first}..{last} (env.reset(seed)); failed seeds are listed in extra.failed_seeds"
     );

@@ -243,7 +243,7 @@ pub(crate) fn in_intervals(iv: &[[u64; 2]], x: u64) -> bool {
 impl Manifest {
     /// Reads and checks `path` (a `manifest.json`): format name, version, then the fields.
     pub fn load(path: &Path) -> Result<Manifest, DataError> {
-        let text = match crate::vfs::read_to_string(path) {
+        let text = match crate::limits::read_json_file_bounded(path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 return Err(DataError::MissingFile {

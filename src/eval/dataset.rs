@@ -40,7 +40,8 @@ fn check_dataset(policy: &Policy, cache: &EmbeddingCache, dataset: &Dataset) -> 
             cache.dim()
         )));
     }
-    check_babyai_spaces(&policy.cfg, Path::new("the checkpoint"), dataset.level())
+    check_babyai_spaces(&policy.cfg, Path::new("the checkpoint"), dataset.level())?;
+    crate::model::obs::check_dataset_observations(dataset).map_err(EvalError::Mismatch)
 }
 
 /// The skill in force at every step of every episode of `dataset`, as the skill encoder picks

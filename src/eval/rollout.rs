@@ -41,7 +41,6 @@ use crate::model::{ModelRng, ObsFeatures, Policy, SamplerSpec, SkillId, SkillTra
 use crate::text::EmbeddingCache;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::Instant;
@@ -388,12 +387,29 @@ pub struct EvalSummary {
 }
 
 /// Per-code usage and the skill-word map of evaluated episodes. The codebook has `num_codes`
-/// codes.
+/// codes; a record selecting a skill outside it (from another checkpoint, or edited) is an
+/// error naming the episode, the step, the skill and `num_codes`, never silently left out.
 pub fn skill_stats(
     records: &[EpisodeRecord],
     num_codes: usize,
     stop: &StopWords,
-) -> (CodebookStats, SkillWordMap) {
+) -> Result<(CodebookStats, SkillWordMap)> {
+    for r in records {
+        if let Some((t, s)) = r
+            .skills
+            .iter()
+            .enumerate()
+            .find(|(_, s)| s.0 as usize >= num_codes)
+        {
+            return Err(EvalError::Invalid(format!(
+                "episode {} (seed {}) selects skill {} at step {t}, but the codebook has num_codes = {num_codes} codes (skills 0..={}); the episodes are not from a checkpoint of this codebook size",
+                r.index,
+                r.seed,
+                s.0,
+                num_codes.saturating_sub(1)
+            )));
+        }
+    }
     let mut counts = vec![0u64; num_codes];
     for r in records {
         for (c, k) in counts.iter_mut().zip(count_codes(&r.skills, num_codes)) {
@@ -407,7 +423,7 @@ pub fn skill_stats(
         num_codes,
         stop,
     );
-    (codebook_stats(&counts), map)
+    Ok((codebook_stats(&counts), map))
 }
 
 /// Seed of chunk `c`'s noise generator.
@@ -560,6 +576,14 @@ pub fn evaluate_loaded(
     if opts.episodes == 0 {
         return Err(EvalError::Invalid("--episodes must be at least 1".into()));
     }
+    crate::limits::check_count(
+        "--episodes",
+        opts.episodes as u64,
+        crate::limits::MAX_EPISODES,
+        "MAX_EPISODES",
+    )
+    .and_then(|()| crate::limits::check_threads("--threads", opts.threads))
+    .map_err(|e| EvalError::Invalid(e.to_string()))?;
     let cfg = &ck.policy.cfg;
     let trained_level = ck.meta.data.level.clone();
     let level = match opts.level {
@@ -591,6 +615,9 @@ pub fn evaluate_loaded(
     }
     if opts.lisa_cap == Some(0) {
         return Err(EvalError::Invalid("--lisa-cap must be at least 1".into()));
+    }
+    if let Some(out) = &opts.out {
+        prepare_output(out)?;
     }
     let (lisa_cap, lisa_cap_missing) = match lisa_cap_for(ck, opts.lisa_cap) {
         Ok(c) => (Some(c), None),
@@ -670,7 +697,7 @@ pub fn evaluate_loaded(
     let success_steps: usize = records.iter().filter(|r| r.success).map(|r| r.steps).sum();
     let (lo, hi) = wilson(successes as u64, n as u64, Z_95);
     let (codebook, mi, map, not_applicable) = if cfg.method.uses_skills() {
-        let (cs, map) = skill_stats(&records, cfg.num_codes, &stop);
+        let (cs, map) = skill_stats(&records, cfg.num_codes, &stop)?;
         (
             Some(cs),
             Some(map.mutual_information_bits()),
@@ -787,30 +814,42 @@ pub fn evaluate_samplers(
             "the same sampler is listed twice".into(),
         ));
     }
-    let mut out = Vec::with_capacity(samplers.len());
-    for (i, s) in samplers.iter().enumerate() {
-        let mut o = opts.clone();
-        o.sampler = Some(*s);
-        if samplers.len() > 1 {
-            o.out = opts.out.as_ref().map(|d| d.join(sampler_slug(s, steps)));
+    let runs: Vec<EvalOptions> = samplers
+        .iter()
+        .map(|s| {
+            let mut o = opts.clone();
+            o.sampler = Some(*s);
+            if samplers.len() > 1 {
+                o.out = opts.out.as_ref().map(|d| d.join(sampler_slug(s, steps)));
+            }
+            o
+        })
+        .collect();
+    // Every output folder is checked before the first rollout.
+    for o in &runs {
+        if let Some(dir) = &o.out {
+            prepare_output(dir)?;
         }
-        out.push(evaluate_loaded(ck, &o, &mut |d, t| progress(i, d, t))?);
+    }
+    let mut out = Vec::with_capacity(runs.len());
+    for (i, o) in runs.iter().enumerate() {
+        out.push(evaluate_loaded(ck, o, &mut |d, t| progress(i, d, t))?);
     }
     Ok(out)
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file beside it, fsync, rename.
+/// Writes `bytes` to `path` atomically: a temporary file beside it (removed again if anything
+/// fails), fsync, rename, fsync of the folder ([`crate::tmpfile::write_atomic`]).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    let tmp = path.with_file_name(name);
-    let mut f = std::fs::File::create(&tmp).map_err(EvalError::io(&tmp, "creating"))?;
-    f.write_all(bytes).map_err(EvalError::io(&tmp, "writing"))?;
-    f.sync_all().map_err(EvalError::io(&tmp, "syncing"))?;
-    std::fs::rename(&tmp, path).map_err(EvalError::io(path, "renaming into place"))
+    crate::tmpfile::write_atomic(path, bytes).map_err(|e| EvalError::io(e.path, e.action)(e.err))
+}
+
+/// Creates an evaluation's output folder and checks that files can be written there, before
+/// any rollout; removes the temporary files a killed evaluation left in it.
+fn prepare_output(dir: &Path) -> Result<()> {
+    crate::tmpfile::check_writable_dir(dir).map_err(|e| EvalError::io(e.path, e.action)(e.err))?;
+    crate::tmpfile::sweep_stale(dir);
+    Ok(())
 }
 
 /// Writes `DIR/episodes.jsonl` (one [`EpisodeRecord`] per line) and `DIR/summary.json`, each
@@ -904,7 +943,8 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
 
 /// Reads a `summary.json`, and its episodes from `episodes.jsonl` beside it when that exists.
 pub fn read_summary(path: &Path) -> Result<EvalSummary> {
-    let text = std::fs::read_to_string(path).map_err(EvalError::io(path, "reading the summary"))?;
+    let text = crate::limits::read_json_file_bounded(path)
+        .map_err(EvalError::io(path, "reading the summary"))?;
     let mut s: EvalSummary = serde_json::from_str(&text).map_err(|e| EvalError::Corrupt {
         path: path.to_path_buf(),
         line: e.line(),
@@ -1078,10 +1118,29 @@ mod tests {
     #[test]
     fn stats_of_records() {
         let recs: Vec<EpisodeRecord> = (0..3).map(record).collect();
-        let (cs, map) = skill_stats(&recs, 4, &StopWords::for_level("GoToSeq"));
+        let (cs, map) = skill_stats(&recs, 4, &StopWords::for_level("GoToSeq")).unwrap();
         assert_eq!(cs.counts, vec![1, 4, 1, 0]);
         assert_eq!(cs.dead, vec![3]);
         assert_eq!(map.words, vec!["ball", "red"]);
         assert_eq!(map.count(1, "red"), 4);
+    }
+
+    /// Issue 10 item 12: a skill outside the codebook is refused, naming it and num_codes.
+    #[test]
+    fn skills_outside_the_codebook_are_refused_item12() {
+        let recs: Vec<EpisodeRecord> = (0..3).map(record).collect();
+        let top = recs
+            .iter()
+            .flat_map(|r| r.skills.iter().map(|s| s.0 as usize))
+            .max()
+            .unwrap();
+        let stop = StopWords::for_level("GoToSeq");
+        assert!(skill_stats(&recs, top + 1, &stop).is_ok());
+        let e = skill_stats(&recs, top, &stop).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("selects skill {top}"))
+                && e.contains(&format!("num_codes = {top}")),
+            "{e}"
+        );
     }
 }

@@ -151,11 +151,17 @@ fn tmp_path(path: &Path) -> PathBuf {
 
 /// The configuration and tensors of a checkpoint file.
 pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tensor>)> {
-    let bytes = crate::vfs::read(path).map_err(|source| ModelError::Io {
+    let bytes = crate::limits::read_bounded(
+        path,
+        crate::limits::MAX_WEIGHT_FILE_BYTES,
+        "MAX_WEIGHT_FILE_BYTES",
+    )
+    .map_err(|source| ModelError::Io {
         path: path.to_path_buf(),
         action: "reading the checkpoint",
         source,
     })?;
+    crate::limits::check_safetensors_header(&bytes).map_err(|m| ck(path, m))?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| {
         ck(
             path,

@@ -827,7 +827,8 @@ impl Default for FusedTrainer {
     }
 }
 
-/// `RAYON_NUM_THREADS` when set (as candle), else the available parallelism.
+/// `RAYON_NUM_THREADS` when set (as candle), else the available parallelism; at most
+/// [`crate::limits::max_threads`] (each thread holds a gradient buffer of every weight).
 pub fn default_threads() -> usize {
     std::env::var("RAYON_NUM_THREADS")
         .ok()
@@ -838,6 +839,7 @@ pub fn default_threads() -> usize {
                 .map(|n| n.get())
                 .unwrap_or(1)
         })
+        .min(crate::limits::max_threads())
 }
 
 /// Splits trajectories into `parts` groups of about equal step counts (never an empty one).

@@ -40,8 +40,8 @@ pub use obs::{
 pub use optim::{FusedAdamW, OptimConfig};
 pub use params::ParamStore;
 pub use policy::{
-    Act, Batch, Losses, Method, Model, ModelConfig, NoiseDraw, Policy, ReconReduction, SkillId,
-    SkillTracker, StepReport, TextInput,
+    Act, Batch, Losses, MemoryEstimate, Method, Model, ModelConfig, NoiseDraw, ParamCount, Policy,
+    ReconReduction, SkillId, SkillTracker, StepReport, TextInput,
 };
 pub use rng::ModelRng;
 pub use skill_decoder::{DecoderInput, PadMode};

@@ -160,6 +160,41 @@ fn check_cell(index: usize, cell: usize, enc: &[u8]) -> Result<(), ObsError> {
     Ok(())
 }
 
+/// Checks MiniGrid observations against the encoding's ranges (object < 11, colour < 6,
+/// state < 3 in every cell, direction < 4): the check every MiniGrid feature map makes while it
+/// builds features, for whoever must refuse corrupt data before using any of it. The error's
+/// `index` is the position in `images`.
+pub fn check_minigrid(images: &[Image], directions: &[u8]) -> Result<(), ObsError> {
+    if images.len() != directions.len() {
+        return Err(ObsError::Mismatch {
+            index: 0,
+            what: format!(
+                "{} images but {} directions",
+                images.len(),
+                directions.len()
+            ),
+        });
+    }
+    for (index, (image, &direction)) in images.iter().zip(directions).enumerate() {
+        minigrid(index, &Observation::Minigrid { image, direction })?;
+        for (cell, enc) in image.chunks_exact(3).enumerate() {
+            check_cell(index, cell, enc)?;
+        }
+    }
+    Ok(())
+}
+
+/// [`check_minigrid`] on every episode of a dataset: what `train`, `stats` and the explorer
+/// check before they use a dataset. The message names the dataset folder, the episode and the
+/// step (`DIR: episode 3: observation 7: object value 255 at cell 12 is out of range ...`).
+pub fn check_dataset_observations(dataset: &crate::data::Dataset) -> Result<(), String> {
+    for ep in dataset.iter() {
+        check_minigrid(ep.images, ep.directions)
+            .map_err(|e| format!("{}: episode {}: {e}", dataset.dir().display(), ep.index))?;
+    }
+    Ok(())
+}
+
 /// LISA's BabyAI features: the 147 encoding values as f32, then the direction one-hot (D = 151).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Minigrid151;

@@ -468,6 +468,7 @@ impl ModelConfig {
         pos("time_dim", self.time_dim)?;
         pos("time_hidden", self.time_hidden)?;
         pos("diffusion_steps", self.diffusion_steps)?;
+        self.check_limits()?;
         if !self.time_dim.is_multiple_of(2) {
             return Err(ModelError::config(
                 "time_dim",
@@ -622,6 +623,246 @@ impl ModelConfig {
             }
         }
         Ok(())
+    }
+
+    /// The sizes of [`crate::limits`]: every width, layer count, codebook size and step count,
+    /// then the parameter count, before anything is built from this configuration.
+    fn check_limits(&self) -> Result<()> {
+        use crate::limits::{self, check_count};
+        let over = |e: limits::LimitError| ModelError::config(&e.key, e.message());
+        let count = |key: &str, v: usize, max: usize, constant: &'static str| {
+            check_count(key, v as u64, max as u64, constant).map_err(over)
+        };
+        let width = |key: &str, v: usize| count(key, v, limits::MAX_WIDTH, "MAX_WIDTH");
+        width("state_dim", self.state_dim)?;
+        width("text_dim", self.text_dim)?;
+        width("skill_dim", self.skill_dim)?;
+        width("time_dim", self.time_dim)?;
+        width("time_hidden", self.time_hidden)?;
+        width(
+            match self.action {
+                ActionSpec::Discrete { .. } => "action.n",
+                ActionSpec::Continuous { .. } => "action.min",
+            },
+            self.action.dim(),
+        )?;
+        count(
+            "num_codes",
+            self.num_codes,
+            limits::MAX_NUM_CODES,
+            "MAX_NUM_CODES",
+        )?;
+        // K <= M is checked with its own message below; bounded here so that K·d cannot overflow.
+        count(
+            "recon_options",
+            self.recon_options,
+            limits::MAX_NUM_CODES,
+            "MAX_NUM_CODES",
+        )?;
+        count(
+            "diffusion_steps",
+            self.diffusion_steps,
+            limits::MAX_DIFFUSION_STEPS,
+            "MAX_DIFFUSION_STEPS",
+        )?;
+        for (key, widths) in [
+            ("encoder_hidden", &self.encoder_hidden),
+            ("decoder_hidden", &self.decoder_hidden),
+            ("denoiser_widths", &self.denoiser_widths),
+        ] {
+            count(
+                &format!("{key} (layers)"),
+                widths.len(),
+                limits::MAX_LAYERS,
+                "MAX_LAYERS",
+            )?;
+            for (i, &w) in widths.iter().enumerate() {
+                width(&format!("{key}[{i}]"), w)?;
+            }
+        }
+        let parts = self.param_counts();
+        let total: u64 = parts.iter().map(|p| p.params).sum();
+        if total > limits::MAX_PARAMS {
+            let big = parts
+                .iter()
+                .max_by_key(|p| p.params)
+                .expect("the denoiser always exists");
+            return Err(ModelError::config(
+                big.key,
+                format!(
+                    "the model would have {total} parameters ({} of them in the {}), over the limit of {} (MAX_PARAMS in lcsd::limits)",
+                    big.params,
+                    big.part,
+                    limits::MAX_PARAMS
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The scalar weights of each part this configuration builds, counted from its shapes alone
+    /// (nothing is allocated; equal to [`Model::num_params`] of the built model). Each part
+    /// names the key that sizes it. Call on a configuration whose widths are within
+    /// [`crate::limits::MAX_WIDTH`] (as [`ModelConfig::validate`] does), so no count overflows.
+    pub fn param_counts(&self) -> Vec<ParamCount> {
+        fn mlp(widths: &[usize]) -> u64 {
+            widths
+                .windows(2)
+                .map(|w| (w[0] as u64) * (w[1] as u64) + w[1] as u64)
+                .sum()
+        }
+        let with = |first: usize, hidden: &[usize], last: usize| {
+            let mut w = vec![first];
+            w.extend_from_slice(hidden);
+            w.push(last);
+            w
+        };
+        let (s, l, d, a) = (
+            self.state_dim,
+            self.text_dim,
+            self.skill_dim,
+            self.action.dim(),
+        );
+        let mut out = Vec::new();
+        if self.method.uses_skills() {
+            out.push(ParamCount {
+                key: "encoder_hidden",
+                part: "skill encoder",
+                params: mlp(&with(s + l, &self.encoder_hidden, d)),
+            });
+            out.push(ParamCount {
+                key: "num_codes",
+                part: "codebook",
+                params: self.num_codes as u64 * d as u64,
+            });
+        }
+        if self.method.uses_decoder() {
+            let pad = if self.pad == PadMode::Learned { d } else { 0 };
+            out.push(ParamCount {
+                key: "decoder_hidden",
+                part: "skill decoder",
+                params: mlp(&with(self.recon_options * d, &self.decoder_hidden, l)) + pad as u64,
+            });
+        }
+        out.push(ParamCount {
+            key: "time_hidden",
+            part: "timestep embedding",
+            params: mlp(&[self.time_dim, self.time_hidden, self.time_hidden]),
+        });
+        let ctx = (s + self.time_hidden + self.cond_dim()) as u64;
+        let mut prev = a as u64;
+        let mut den = 0u64;
+        for (j, &w) in self.denoiser_widths.iter().enumerate() {
+            let w = w as u64;
+            den += prev * w + w;
+            if j == 0 || self.condition_every_block {
+                den += ctx * w;
+            }
+            prev = w;
+        }
+        den += prev * a as u64 + a as u64;
+        out.push(ParamCount {
+            key: "denoiser_widths",
+            part: "denoiser",
+            params: den,
+        });
+        out
+    }
+
+    /// The memory training this configuration needs, estimated from its shapes before anything
+    /// is allocated: f32 weights, the two Adam moments, one gradient buffer per training thread
+    /// (the fused step gives each thread its own), the codebook's statistics, the noise schedule,
+    /// and the activations of a batch of `batch_rows` transitions (inputs, and each layer's
+    /// output, derivative and gradient, for every layer that runs per step).
+    pub fn memory_estimate(&self, batch_rows: u64, threads: usize) -> MemoryEstimate {
+        let params: u64 = self.param_counts().iter().map(|p| p.params).sum();
+        let f32s = |n: u64| n.saturating_mul(4);
+        let codebook = if self.method.uses_skills() {
+            // usage counts, EMA counts and sums (f64)
+            (self.num_codes as u64).saturating_mul(8 * (self.skill_dim as u64 + 2))
+        } else {
+            0
+        };
+        let schedule = 3 * 8 * self.diffusion_steps as u64;
+        let (s, l, a) = (
+            self.state_dim as u64,
+            self.text_dim as u64,
+            self.action.dim() as u64,
+        );
+        let ctx = s + self.time_hidden as u64 + self.cond_dim() as u64;
+        let sum = |w: &[usize]| w.iter().map(|&x| x as u64).sum::<u64>();
+        let mut layers = 2 * self.time_hidden as u64 + sum(&self.denoiser_widths) + a;
+        if self.method.uses_skills() {
+            layers += sum(&self.encoder_hidden) + self.skill_dim as u64;
+        }
+        if self.method.uses_decoder() {
+            // per trajectory, bounded here by one per step
+            layers += sum(&self.decoder_hidden) + l + (self.recon_options * self.skill_dim) as u64;
+        }
+        let per_row = s + l + a + ctx + 3 * layers;
+        MemoryEstimate {
+            params,
+            weights_bytes: f32s(params),
+            adam_bytes: f32s(params).saturating_mul(2),
+            gradient_bytes: f32s(params).saturating_mul(threads.max(1) as u64),
+            threads: threads.max(1),
+            other_bytes: codebook + schedule,
+            batch_rows,
+            activation_bytes: f32s(per_row).saturating_mul(batch_rows),
+        }
+    }
+}
+
+/// The scalar weights of one part of a model (see [`ModelConfig::param_counts`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ParamCount {
+    /// The configuration key that sizes the part (`encoder_hidden`).
+    pub key: &'static str,
+    /// The part, in words (`skill encoder`).
+    pub part: &'static str,
+    pub params: u64,
+}
+
+/// What training a configuration needs in memory (see [`ModelConfig::memory_estimate`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct MemoryEstimate {
+    pub params: u64,
+    pub weights_bytes: u64,
+    /// The two Adam moments.
+    pub adam_bytes: u64,
+    /// One gradient buffer per thread.
+    pub gradient_bytes: u64,
+    pub threads: usize,
+    /// Codebook statistics and the noise schedule.
+    pub other_bytes: u64,
+    /// Transitions in the largest batch.
+    pub batch_rows: u64,
+    pub activation_bytes: u64,
+}
+
+impl MemoryEstimate {
+    pub fn total_bytes(&self) -> u64 {
+        self.weights_bytes
+            .saturating_add(self.adam_bytes)
+            .saturating_add(self.gradient_bytes)
+            .saturating_add(self.other_bytes)
+            .saturating_add(self.activation_bytes)
+    }
+
+    /// `about 20.5 GiB (weights 1 GiB, Adam moments 2 GiB, gradients 2 GiB for 2 threads,
+    /// activations 15.5 GiB for a batch of 1048576 transitions)`.
+    pub fn describe(&self) -> String {
+        use crate::limits::format_bytes as b;
+        format!(
+            "about {} (weights {}, Adam moments {}, gradients {} for {} thread(s), activations {} for a batch of {} transitions)",
+            b(self.total_bytes()),
+            b(self.weights_bytes),
+            b(self.adam_bytes),
+            b(self.gradient_bytes),
+            self.threads,
+            b(self.activation_bytes),
+            self.batch_rows
+        )
     }
 }
 

@@ -732,3 +732,102 @@ fn configurations_without_the_new_keys_keep_the_old_behaviour() -> R {
     assert_eq!(back, new);
     Ok(())
 }
+
+#[test]
+fn param_counts_from_the_config_match_the_built_model_item8() -> R {
+    use super::skill_decoder::PadMode;
+    // Every preset, with and without the options that change the shapes.
+    for method in Method::ALL {
+        for (every, pad) in [(true, PadMode::Learned), (false, PadMode::Zero)] {
+            let mut cfg = tiny_config(method);
+            cfg.condition_every_block = every;
+            cfg.pad = pad;
+            let counted: u64 = cfg.param_counts().iter().map(|p| p.params).sum();
+            let model = Model::init(&cfg, 0)?;
+            assert_eq!(counted, model.num_params() as u64, "{method} every={every}");
+        }
+        let cfg = ModelConfig::babyai(method);
+        let counted: u64 = cfg.param_counts().iter().map(|p| p.params).sum();
+        assert_eq!(
+            counted,
+            Model::init(&cfg, 0)?.num_params() as u64,
+            "{method}"
+        );
+    }
+    // The default needs little memory: well inside the training budget.
+    let est = ModelConfig::default().memory_estimate(256, 16);
+    assert!(est.total_bytes() < 1 << 30, "{}", est.describe());
+    Ok(())
+}
+
+#[test]
+fn oversized_configs_are_refused_before_allocation_item8() {
+    // The cases, each refused by validate (which runs before anything is built) naming
+    // the key and the limit.
+    type Edit = fn(&mut ModelConfig);
+    let cases: [(&str, Edit, &str); 7] = [
+        ("num_codes", |c| c.num_codes = 100_000_000, "MAX_NUM_CODES"),
+        (
+            "encoder_hidden[0]",
+            |c| c.encoder_hidden = vec![100_000_000, 100_000_000],
+            "MAX_WIDTH",
+        ),
+        (
+            "denoiser_widths[0]",
+            |c| c.denoiser_widths = vec![1_000_000],
+            "MAX_WIDTH",
+        ),
+        (
+            "diffusion_steps",
+            |c| c.diffusion_steps = 1_000_000_000,
+            "MAX_DIFFUSION_STEPS",
+        ),
+        ("skill_dim", |c| c.skill_dim = 50_000_000, "MAX_WIDTH"),
+        // Widths within the limit whose product is not: the part that weighs most is named.
+        (
+            "encoder_hidden",
+            |c| c.encoder_hidden = vec![60_000; 40],
+            "MAX_PARAMS",
+        ),
+        (
+            "denoiser_widths (layers)",
+            |c| {
+                c.denoiser_widths = vec![8; 65];
+                c.skips = false
+            },
+            "MAX_LAYERS",
+        ),
+    ];
+    for (key, edit, constant) in cases {
+        let mut cfg = ModelConfig::default();
+        edit(&mut cfg);
+        let t0 = std::time::Instant::now();
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("`{key}`")) && e.contains(constant) && e.contains("limit"),
+            "{key}: {e}"
+        );
+        assert!(t0.elapsed().as_secs() < 1, "{key}: validation allocated?");
+        assert!(matches!(
+            Model::init(&cfg, 0),
+            Err(ModelError::Config { .. })
+        ));
+    }
+    let e = ModelConfig {
+        num_codes: 100_000_000,
+        ..Default::default()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "model config: `num_codes`: 100000000 exceeds the limit 65536 (MAX_NUM_CODES in lcsd::limits)"
+    );
+    // At the limits themselves: accepted.
+    let cfg = ModelConfig {
+        num_codes: crate::limits::MAX_NUM_CODES,
+        diffusion_steps: crate::limits::MAX_DIFFUSION_STEPS,
+        ..Default::default()
+    };
+    cfg.validate().unwrap();
+}

@@ -101,7 +101,7 @@ struct MatrixFile {
 }
 
 fn read(path: &Path) -> Result<String, ReportError> {
-    std::fs::read_to_string(path).map_err(|source| ReportError::Read {
+    crate::limits::read_json_file_bounded(path).map_err(|source| ReportError::Read {
         path: path.to_path_buf(),
         source,
     })

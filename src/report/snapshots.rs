@@ -74,8 +74,12 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
             continue;
         };
         let summary = e.path().join("eval").join("summary.json");
-        let Ok(text) = std::fs::read_to_string(&summary) else {
-            continue;
+        let text = match crate::limits::read_json_file_bounded(&summary) {
+            Ok(t) => t,
+            Err(err) if err.kind() == std::io::ErrorKind::FileTooLarge => {
+                return Err(parse_err(&summary, err.to_string()))
+            }
+            Err(_) => continue,
         };
         let v: serde_json::Value = serde_json::from_str(&text)
             .map_err(|err| parse_err(&summary, format!("not a JSON evaluation summary: {err}")))?;

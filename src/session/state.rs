@@ -650,6 +650,8 @@ impl Session {
         if ds.is_empty() {
             return fail(format!("{}: the dataset has no episodes", path.display()));
         }
+        // Corrupt observations are refused here, as `train` and `stats` refuse them.
+        crate::model::obs::check_dataset_observations(&ds).map_err(Fail)?;
         if let Some(c) = &self.ckpt {
             check_data_fits(c, &ds)?;
         }
@@ -1547,7 +1549,7 @@ impl Session {
         let rec = crate::env::babyai::record::record_env(
             r.start.clone(),
             r.level.gym_id(),
-            r.level.short_name(),
+            r.level.python_class(),
             r.seed,
             Some(r.rejected),
             false,

@@ -147,11 +147,9 @@ impl DiskStore {
         if let Some(dir) = self.path.parent() {
             std::fs::create_dir_all(dir)?;
         }
-        let tmp = self
-            .path
-            .with_extension(format!("tmp.{}", std::process::id()));
-        std::fs::write(&tmp, &bytes)?;
-        std::fs::rename(&tmp, &self.path)
+        // A temporary file beside it, removed again if the write fails (crate::tmpfile).
+        crate::tmpfile::write_atomic(&self.path, &bytes)
+            .map_err(|e| std::io::Error::new(e.err.kind(), e.to_string()))
     }
 }
 

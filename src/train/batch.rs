@@ -75,6 +75,21 @@ impl TrajBatcher {
         self.limit
     }
 
+    /// The most transitions any epoch's batch can hold: the cap (or the longest trajectory,
+    /// which goes alone), or the sum of the `k` longest trajectories. What the trainer's memory
+    /// estimate is checked with before the first step.
+    pub fn max_batch_transitions(&self) -> usize {
+        let longest = self.lengths.iter().copied().max().unwrap_or(0);
+        match self.limit {
+            BatchLimit::Transitions(cap) => cap.min(self.lengths.iter().sum()).max(longest),
+            BatchLimit::Trajectories(k) => {
+                let mut l = self.lengths.clone();
+                l.sort_unstable_by(|a, b| b.cmp(a));
+                l.iter().take(k).sum()
+            }
+        }
+    }
+
     /// The batches of epoch `epoch` (deterministic in `seed` and `epoch`).
     pub fn epoch(&self, epoch: u64) -> Vec<TrajBatch> {
         let mut order: Vec<usize> = (0..self.lengths.len())

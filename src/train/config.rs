@@ -109,7 +109,56 @@ impl TrainConfig {
         if self.log_every == 0 || self.checkpoint_every == 0 {
             return Err("`log_every` and `checkpoint_every` must be at least 1".into());
         }
-        self.model.validate().map_err(|e| e.to_string())
+        let batch = |key: &str, v: usize| {
+            crate::limits::check_count(key, v as u64, crate::limits::MAX_BATCH as u64, "MAX_BATCH")
+                .map_err(|e| e.to_string())
+        };
+        batch("batch_transitions", self.batch_transitions)?;
+        if let Some(n) = self.batch_trajectories {
+            batch("batch_trajectories", n)?;
+        }
+        self.model.validate().map_err(|e| e.to_string())?;
+        // Before the data is read, a batch of whole trajectories is known to hold at least one
+        // step per trajectory; the trainer checks again with the longest batch of the data.
+        self.check_memory(match self.batch_trajectories {
+            Some(n) => n as u64,
+            None => self.batch_transitions as u64,
+        })
+    }
+
+    /// Refuses a configuration whose training would need more than
+    /// [`crate::limits::MAX_TRAIN_MEMORY_BYTES`] with batches of at most `batch_rows`
+    /// transitions on the trainer's threads, naming the key that weighs most.
+    pub fn check_memory(&self, batch_rows: u64) -> Result<(), String> {
+        let threads = crate::model::fused::default_threads();
+        let est = self.model.memory_estimate(batch_rows, threads);
+        let limit = crate::limits::MAX_TRAIN_MEMORY_BYTES;
+        if est.total_bytes() <= limit {
+            return Ok(());
+        }
+        let key = if est.activation_bytes >= est.total_bytes() / 2 {
+            if self.batch_trajectories.is_some() {
+                "batch_trajectories"
+            } else {
+                "batch_transitions"
+            }
+        } else {
+            let parts = self.model.param_counts();
+            let big = parts
+                .iter()
+                .max_by_key(|p| p.params)
+                .map_or("model", |p| p.key);
+            return Err(format!(
+                "`model.{big}`: training would need {}, over the limit of {} (MAX_TRAIN_MEMORY_BYTES in lcsd::limits); make the model smaller",
+                est.describe(),
+                crate::limits::format_bytes(limit)
+            ));
+        };
+        Err(format!(
+            "`{key}`: training would need {}, over the limit of {} (MAX_TRAIN_MEMORY_BYTES in lcsd::limits); use smaller batches",
+            est.describe(),
+            crate::limits::format_bytes(limit)
+        ))
     }
 }
 
@@ -131,5 +180,38 @@ mod tests {
             e.contains("recon_options") || e.contains("num_codes"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn toml_sizes_over_the_limits_are_errors_item8() {
+        for (toml, needle) in [
+            ("[model]\nnum_codes = 100000000\n", "`num_codes`: 100000000 exceeds the limit 65536"),
+            ("[model]\nencoder_hidden = [100000000, 100000000]\n", "`encoder_hidden[0]`: 100000000 exceeds the limit 65536"),
+            ("[model]\ndenoiser_widths = [1000000]\n", "`denoiser_widths[0]`: 1000000 exceeds the limit 65536"),
+            ("[model]\ndiffusion_steps = 1000000000\n", "`diffusion_steps`: 1000000000 exceeds the limit 10000"),
+            ("[model]\nskill_dim = 50000000\n", "`skill_dim`: 50000000 exceeds the limit 65536"),
+            ("batch_transitions = 100000000\n", "`batch_transitions` = 100000000 exceeds the limit 1048576"),
+            ("batch_trajectories = 100000000\n", "`batch_trajectories` = 100000000 exceeds the limit 1048576"),
+            // Within the count limit, but the activations of a million steps are not.
+            ("batch_transitions = 1048576\n", "`batch_transitions`: training would need about"),
+            // Every width allowed, the whole too big for the budget.
+            ("[model]\nencoder_hidden = [16384, 16384]\ndecoder_hidden = [16384, 16384]\ndenoiser_widths = [16384, 16384, 16384]\n", "MAX_"),
+        ] {
+            let e = TrainConfig::from_toml(toml).unwrap_err();
+            assert!(e.contains(needle) && e.contains("lcsd::limits"), "{toml}: {e}");
+        }
+        let e = TrainConfig::from_toml("batch_transitions = 1048576\n").unwrap_err();
+        assert!(
+            e.contains("MAX_TRAIN_MEMORY_BYTES") && e.contains("16 GiB"),
+            "{e}"
+        );
+        // A batch of trajectories is checked against the data's longest trajectories.
+        let cfg = TrainConfig {
+            batch_trajectories: Some(1000),
+            ..Default::default()
+        };
+        cfg.validate().unwrap();
+        let e = cfg.check_memory(1_000_000).unwrap_err();
+        assert!(e.starts_with("`batch_trajectories`"), "{e}");
     }
 }

@@ -56,6 +56,10 @@ pub const CKPT_NEW: &str = "ckpt.new";
 pub const CKPT_OLD: &str = "ckpt.old";
 /// The lock file of a run folder.
 pub const LOCK_FILE: &str = ".lock";
+/// The metrics log of a run folder.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// Where a run keeps the weights of chosen iterations (`--snapshot-every`).
+pub const SNAPSHOTS: &str = "snapshots";
 
 pub(crate) fn io<'a>(
     path: &'a Path,
@@ -90,20 +94,13 @@ fn parent(path: &Path) -> &Path {
 }
 
 /// Writes `bytes` to `path` atomically and durably: a temporary file beside it (removed again
-/// if anything fails), fsync, rename, fsync of the folder.
+/// if anything fails), fsync, rename, fsync of the folder ([`crate::tmpfile::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let res = (|| {
-        let mut f = File::create(&tmp).map_err(io(&tmp, "creating"))?;
-        f.write_all(bytes).map_err(io(&tmp, "writing"))?;
-        f.sync_all().map_err(io(&tmp, "syncing"))?;
-        std::fs::rename(&tmp, path).map_err(io(path, "renaming into place"))
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res?;
-    sync_dir(parent(path))
+    crate::tmpfile::write_atomic(path, bytes).map_err(|e| TrainError::Io {
+        path: e.path,
+        action: e.action,
+        err: e.err,
+    })
 }
 
 /// What one checkpoint folder holds.
@@ -246,27 +243,32 @@ pub fn check_fresh(run: &Path) -> Result<()> {
         return Ok(());
     }
     Err(TrainError::Mismatch(format!(
-        "{} already holds a training run ({}); pass --resume to continue it, or choose another --out (to start afresh here, delete those folders first)",
+        "{} already holds a training run ({}); pass --resume to continue it, --overwrite to discard it and start afresh, or choose another --out",
         run.display(),
         s.describe()
     )))
 }
 
-/// The explicit overwrite: removes a run's checkpoints (every state of the swap) and its
-/// metrics log, under the run's lock.
+/// The explicit overwrite (`lcsd train --overwrite`): removes a run's checkpoints (every state
+/// of the swap, complete or not), its snapshots and its metrics log, under the run's lock.
 pub fn discard_checkpoints(run: &Path) -> Result<()> {
     if !run.exists() {
         return Ok(());
     }
-    let _lock = RunLock::acquire(run)?;
-    for name in [CKPT_NEW, CKPT, CKPT_OLD] {
+    let lock = RunLock::acquire(run)?;
+    discard_checkpoints_locked(run, &lock)
+}
+
+/// [`discard_checkpoints`] by the holder of the run's lock (a training about to start afresh).
+pub fn discard_checkpoints_locked(run: &Path, _lock: &RunLock) -> Result<()> {
+    for name in [CKPT_NEW, CKPT, CKPT_OLD, SNAPSHOTS] {
         let d = run.join(name);
-        if d.exists() {
+        if std::fs::symlink_metadata(&d).is_ok() {
             remove_dir(&d)?;
         }
     }
-    let m = run.join("metrics.jsonl");
-    if m.exists() {
+    let m = run.join(METRICS_FILE);
+    if std::fs::symlink_metadata(&m).is_ok() {
         std::fs::remove_file(&m).map_err(io(&m, "removing"))?;
     }
     sync_dir(run)

@@ -192,8 +192,8 @@ impl CheckpointMeta {
     pub fn load(dir: &Path) -> Result<(PathBuf, CheckpointMeta)> {
         let dir = resolve_ckpt_dir(dir);
         let path = dir.join("checkpoint.json");
-        let text =
-            crate::vfs::read_to_string(&path).map_err(io(&path, "reading the checkpoint"))?;
+        let text = crate::limits::read_json_file_bounded(&path)
+            .map_err(io(&path, "reading the checkpoint"))?;
         let bad = |e: serde_json::Error| TrainError::Config {
             path: path.clone(),
             msg: format!("not a valid lcsd checkpoint description: {e}"),
@@ -228,7 +228,19 @@ impl CheckpointMeta {
         else {
             return Ok(());
         };
-        let found = WeightFile::of(dir, name)?;
+        // At most the recorded size is read: a larger file (or a device) is refused unread.
+        let path = dir.join(name);
+        let bytes = crate::limits::read_bounded(
+            &path,
+            want.bytes,
+            "the size checkpoint.json records for it: the file was changed or is corrupt",
+        )
+        .map_err(io(&path, "reading the weights"))?;
+        let found = WeightFile {
+            name: name.to_string(),
+            sha256: sha256_hex(&bytes),
+            bytes: bytes.len() as u64,
+        };
         if found.sha256 != want.sha256 || found.bytes != want.bytes {
             return Err(TrainError::Config {
                 path: dir.join(name),
@@ -291,6 +303,10 @@ pub struct TrainOptions {
     pub config: TrainConfig,
     /// Continue from `out/ckpt`.
     pub resume: bool,
+    /// Start afresh in `out` even if it holds a run: its checkpoints (every state of the swap),
+    /// snapshots and metrics log are discarded first, under the run's lock
+    /// ([`rundir::discard_checkpoints_locked`]). Not with `resume`.
+    pub overwrite: bool,
 }
 
 /// Progress of a running training, for progress bars.
@@ -449,15 +465,23 @@ fn save_snapshot(out: &Path, model: &Model, meta: &CheckpointMeta) -> Result<Pat
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp, "removing a stale folder"))?;
     }
-    std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
-    model.save(tmp.join("model.safetensors"))?;
-    super::rundir::sync_file(&tmp.join("model.safetensors"))?;
-    let meta = CheckpointMeta {
-        weights: Some(vec![WeightFile::of(&tmp, "model.safetensors")?]),
-        ..meta.clone()
-    };
-    let json = serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
-    write_atomic(&tmp.join("checkpoint.json"), &json)?;
+    let staged = (|| {
+        std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
+        model.save(tmp.join("model.safetensors"))?;
+        super::rundir::sync_file(&tmp.join("model.safetensors"))?;
+        let meta = CheckpointMeta {
+            weights: Some(vec![WeightFile::of(&tmp, "model.safetensors")?]),
+            ..meta.clone()
+        };
+        let json =
+            serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
+        write_atomic(&tmp.join("checkpoint.json"), &json)
+    })();
+    if let Err(e) = staged {
+        // A failed write (disk full) leaves no partial snapshot folder behind.
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(io(&dir, "replacing"))?;
     }
@@ -479,6 +503,20 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             "{}: the dataset has no episodes",
             opts.data.display()
         )));
+    }
+    // Corrupt observations are refused before anything is written, as `stats` and the explorer
+    // refuse them (not when a batch first holds one, nor never when training stops before).
+    crate::model::obs::check_dataset_observations(&ds).map_err(TrainError::Mismatch)?;
+    if !opts.resume {
+        // The memory of the data's largest batch, before anything is written.
+        let lengths: Vec<usize> = ds.iter().map(|e| e.len()).collect();
+        let rows =
+            TrajBatcher::with_limit(lengths, cfg.batch_limit(), cfg.seed).max_batch_transitions();
+        cfg.check_memory(rows as u64)
+            .map_err(|msg| TrainError::Config {
+                path: PathBuf::from("<config>"),
+                msg,
+            })?;
     }
     // Text embeddings of every distinct instruction, once.
     let enc = load_encoder(&cfg.text_encoder)?;
@@ -518,6 +556,12 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         seeds: ds.manifest().seeds.clone(),
     };
 
+    if opts.resume && opts.overwrite {
+        return Err(TrainError::Mismatch(
+            "--resume continues the run in --out and --overwrite discards it: give one of them"
+                .into(),
+        ));
+    }
     if opts.resume && !opts.out.is_dir() {
         return Err(TrainError::Mismatch(format!(
             "--resume: {} does not exist, so there is no run to resume",
@@ -526,7 +570,9 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
     }
     std::fs::create_dir_all(&opts.out).map_err(io(&opts.out, "creating the run folder"))?;
     // One training per run folder; released when `train` returns.
-    let _lock = rundir::RunLock::acquire(&opts.out)?;
+    let lock = rundir::RunLock::acquire(&opts.out)?;
+    // Temporary files of a killed training (config.toml, metrics.jsonl being rewritten).
+    crate::tmpfile::sweep_stale(&opts.out);
     let mut model;
     let mut opt;
     let (mut iteration, mut epoch, mut batch_in_epoch) = (0u64, 0u64, 0usize);
@@ -564,6 +610,12 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         let stop = (cfg.epochs, cfg.max_iterations, cfg.max_minutes);
         cfg = meta.config.clone();
         (cfg.epochs, cfg.max_iterations, cfg.max_minutes) = stop;
+        // The stored configuration passes the checks of a fresh one before it is used (or
+        // written back to config.toml): checkpoint.json may have been edited.
+        cfg.validate().map_err(|msg| TrainError::Config {
+            path: dir.join("checkpoint.json"),
+            msg: format!("the configuration stored in `config` is invalid: {msg}"),
+        })?;
         meta.verify_weight_file(&dir, "model.safetensors")?;
         meta.verify_weight_file(&dir, "optimizer.safetensors")?;
         model = Model::load(dir.join("model.safetensors"))?;
@@ -581,6 +633,9 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
         epoch = meta.epoch;
         batch_in_epoch = meta.batch_in_epoch;
     } else {
+        if opts.overwrite {
+            rundir::discard_checkpoints_locked(&opts.out, &lock)?;
+        }
         rundir::check_fresh(&opts.out)?;
         model = Model::init(&cfg.model, cfg.seed)?;
         opt = model.optimizer()?;
@@ -596,6 +651,12 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
 
     let lengths: Vec<usize> = ds.iter().map(|e| e.len()).collect();
     let batcher = TrajBatcher::with_limit(lengths, cfg.batch_limit(), cfg.seed);
+    // (checked again here: a resumed run trains with its checkpoint's batch settings)
+    cfg.check_memory(batcher.max_batch_transitions() as u64)
+        .map_err(|msg| TrainError::Config {
+            path: PathBuf::from("<config>"),
+            msg,
+        })?;
     let per_epoch = batcher.epoch(0).len() as u64;
     let total = cfg
         .max_iterations

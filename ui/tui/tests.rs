@@ -212,6 +212,7 @@ fn tiny_checkpoint(dir: &Path) -> PathBuf {
             out: out.clone(),
             config: c,
             resume: false,
+            overwrite: false,
         },
         &mut |_| {},
     )

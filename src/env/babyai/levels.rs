@@ -487,6 +487,62 @@ impl Level {
         &id[..id.rfind('-').unwrap_or(id.len())]
     }
 
+    /// The Python class MiniGrid registers the level with (`type(env.unwrapped).__name__`, the
+    /// `env_class` of a snapshot record): the short name, except for the levels registered as
+    /// options of another class (`GoToLocalS8N7` is a `GoToLocal`, `GoToOpen` a `GoTo`).
+    pub fn python_class(self) -> &'static str {
+        use Level as L;
+        match self {
+            L::GoToObjS4 | L::GoToObjS6 => "GoToObj",
+            L::GoToLocalS5N2
+            | L::GoToLocalS6N2
+            | L::GoToLocalS6N3
+            | L::GoToLocalS6N4
+            | L::GoToLocalS7N4
+            | L::GoToLocalS7N5
+            | L::GoToLocalS8N2
+            | L::GoToLocalS8N3
+            | L::GoToLocalS8N4
+            | L::GoToLocalS8N5
+            | L::GoToLocalS8N6
+            | L::GoToLocalS8N7 => "GoToLocal",
+            L::GoToOpen
+            | L::GoToObjMaze
+            | L::GoToObjMazeOpen
+            | L::GoToObjMazeS4R2
+            | L::GoToObjMazeS4
+            | L::GoToObjMazeS5
+            | L::GoToObjMazeS6
+            | L::GoToObjMazeS7 => "GoTo",
+            L::GoToSeqS5R2 => "GoToSeq",
+            L::OpenDoorColor | L::OpenDoorLoc => "OpenDoor",
+            L::OpenRedBlueDoors => "OpenTwoDoors",
+            L::OpenDoorsOrderN2 | L::OpenDoorsOrderN4 => "OpenDoorsOrder",
+            L::PutNextLocalS5N3 | L::PutNextLocalS6N4 => "PutNextLocal",
+            L::PutNextS4N1
+            | L::PutNextS5N2
+            | L::PutNextS5N1
+            | L::PutNextS6N3
+            | L::PutNextS7N4
+            | L::PutNextS5N2Carrying
+            | L::PutNextS6N3Carrying
+            | L::PutNextS7N4Carrying => "PutNext",
+            L::UnlockLocalDist => "UnlockLocal",
+            L::UnlockPickupDist => "UnlockPickup",
+            L::FindObjS6 | L::FindObjS7 => "FindObjS5",
+            L::KeyCorridorS3R1
+            | L::KeyCorridorS3R2
+            | L::KeyCorridorS3R3
+            | L::KeyCorridorS4R3
+            | L::KeyCorridorS5R3
+            | L::KeyCorridorS6R3 => "KeyCorridor",
+            L::OneRoomS12 | L::OneRoomS16 | L::OneRoomS20 => "OneRoomS8",
+            L::MoveTwoAcrossS5N2 | L::MoveTwoAcrossS8N9 => "MoveTwoAcross",
+            L::SynthS5R2 => "Synth",
+            _ => self.short_name(),
+        }
+    }
+
     /// Accepts the gym id (`BabyAI-GoToSeq-v0`) or the short name (`GoToSeq`), case-sensitively.
     pub fn from_name(name: &str) -> Result<Level, UnknownLevel> {
         Level::ALL

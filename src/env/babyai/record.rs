@@ -18,7 +18,7 @@ pub fn record_episode(level: Level, seed: u64, detailed: bool) -> Record {
     record_env(
         g.env,
         level.gym_id(),
-        level.short_name(),
+        level.python_class(),
         seed,
         Some(g.rejected),
         detailed,
@@ -115,12 +115,13 @@ pub fn record_env(
             carrying: carry_to_rec(&env.world),
         });
         if r.terminated || r.truncated {
-            outcome = if r.reward > 0.0 {
+            // MiniGrid's protocol (tools/make_fixtures.py), which `replay` checks.
+            outcome = if r.terminated && r.reward > 0.0 {
                 "success"
-            } else if r.truncated {
-                "truncated"
-            } else {
+            } else if r.terminated {
                 "terminated_failure"
+            } else {
+                "truncated"
             }
             .to_string();
             break;

@@ -1,8 +1,11 @@
-//! Checking our port against snapshot records: rebuild the start state, compare the description
-//! matches, mission, `max_steps` and first observation, then drive the episode (with our bot, or with
-//! the recorded actions to test the environment alone) and compare every recorded field per step.
+//! Checking our port against snapshot records: rebuild the start state, check the record's
+//! `level` and `env_class` against that level, compare the description matches, mission,
+//! `max_steps` and first observation, then drive the episode (with our bot, or with the recorded
+//! actions to test the environment alone) and compare every recorded field per step, and at the
+//! end `num_steps` and `outcome` with what the replay did.
 
 use super::env::{BabyAiEnv, StepResult};
+use super::levels::Level;
 use super::snapshot::{self, carry_to_rec, image_from_rec, CarryRec, Record};
 use crate::env::grid::{Action, Image};
 use sha2::{Digest, Sha256};
@@ -100,6 +103,12 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     let mut env = rec
         .build()
         .map_err(|e| div_s(0, "record", "a valid start state".into(), e))?;
+    let level = check_level(rec)?;
+    // Levels whose constructor fixes the step budget (PutNext, KeyCorridor, ...) do not compute
+    // it from the instruction.
+    if let Some(m) = level.fixed_max_steps() {
+        env.world.max_steps = m;
+    }
     // Description matches against the start state, in pre-order.
     let recorded = snapshot::descs_preorder(&rec.instr);
     for (k, (r, d)) in recorded.iter().zip(&env.instr.descs).enumerate() {
@@ -138,12 +147,13 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     // our source must fail at the same point.
     let reference_failed = rec.outcome.starts_with("bot_exception") || rec.outcome == "bot_hang";
     let max = rec.actions.len() + if reference_failed { 1 } else { 10_000 };
-    let mut ended = false;
+    // How the replayed episode ended, in the record's `outcome` terms.
+    let mut ended: Option<String> = None;
     for t in 1..=max {
         if reference_failed && t == rec.actions.len() + 1 {
             match src.next_action(&env, last) {
                 Err(e) if src.failure_matches(&rec.outcome, &e) => {
-                    ended = true;
+                    ended = Some(rec.outcome.clone());
                     break;
                 }
                 Err(e) => {
@@ -203,16 +213,42 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
                     "the episode ended".into(),
                 ));
             }
-            ended = true;
+            // MiniGrid's protocol: success needs a reward; a step limit alone is truncation.
+            ended = Some(
+                if r.terminated && r.reward > 0.0 {
+                    "success"
+                } else if r.terminated {
+                    "terminated_failure"
+                } else {
+                    "truncated"
+                }
+                .to_string(),
+            );
+            break;
+        }
+        if a == Action::Done && t == rec.actions.len() && !reference_failed {
+            // The bot said `done` before the mission was over and the recording stopped there.
+            ended = Some("bot_done_early".to_string());
             break;
         }
     }
     let steps = actions.len();
-    if !ended {
+    let Some(outcome) = ended else {
         return Err(div(max, "episode", "termination", "still running"));
-    }
+    };
     if actions.len() != rec.actions.len() {
-        return Err(div(steps, "num_steps", rec.actions.len(), actions.len()));
+        return Err(div(
+            steps,
+            "actions (length)",
+            rec.actions.len(),
+            actions.len(),
+        ));
+    }
+    if rec.num_steps != steps {
+        return Err(div(steps, "num_steps", rec.num_steps, steps));
+    }
+    if rec.outcome != outcome {
+        return Err(div(steps, "outcome", &rec.outcome, outcome));
     }
     let reward = last_step.map_or(0.0, |r| r.reward);
     if let Some(f) = &rec.final_state {
@@ -278,6 +314,51 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
         steps,
         success: reward > 0.0,
     })
+}
+
+/// The record's `level` must name a level this build knows whose room layout is the record's,
+/// and its `env_class` (when given) must be that level's Python class.
+fn check_level(rec: &Record) -> Result<Level, Divergence> {
+    let level = Level::from_name(&rec.level).map_err(|_| {
+        div_s(
+            0,
+            "level",
+            "a BabyAI gym id (see `lcsd babyai levels`)".into(),
+            format!("{:?}", rec.level),
+        )
+    })?;
+    let lay = level.layout();
+    let want = (lay.room_size, lay.num_cols, lay.num_rows);
+    let got = (rec.room_size, rec.num_cols, rec.num_rows);
+    if want != got {
+        let rooms =
+            |(size, cols, rows): (i32, i32, i32)| format!("{cols}x{rows} rooms of size {size}");
+        return Err(div_s(
+            0,
+            "level",
+            format!("{} ({})", level.gym_id(), rooms(want)),
+            format!(
+                "{:?} with {} (room_size, num_cols, num_rows)",
+                rec.level,
+                rooms(got)
+            ),
+        ));
+    }
+    if let Some(class) = &rec.env_class {
+        if class != level.python_class() {
+            return Err(div_s(
+                0,
+                "env_class",
+                format!(
+                    "{:?} (the class of {})",
+                    level.python_class(),
+                    level.gym_id()
+                ),
+                format!("{class:?}"),
+            ));
+        }
+    }
+    Ok(level)
 }
 
 /// Compares one detailed step record with our state after that step.

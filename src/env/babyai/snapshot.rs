@@ -7,7 +7,7 @@ use super::instr::{DescSpec, InstrSpec, Loc, ObjDesc};
 use super::layout::RoomLayout;
 use crate::env::grid::{Cell, Color, DoorState, MiniGrid, ObjType, Pos, WorldObj};
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 /// An error in a snapshot file, with the file and (1-based) line.
@@ -198,45 +198,49 @@ fn is_gzip(path: &Path, head: &[u8]) -> bool {
 }
 
 /// Reads every record of a `.jsonl` or `.jsonl.gz` file (gzip is detected by its magic bytes).
-/// Blank lines are skipped. The first malformed line (bad JSON, missing field, truncated gzip)
-/// is an error naming the file and line.
+/// Blank lines are skipped. The first malformed line (bad JSON, missing field, truncated gzip,
+/// a line longer than [`crate::limits::MAX_LINE_BYTES`]) is an error naming the file and line.
+/// The file is decompressed and parsed one line at a time, so a bad line is refused before
+/// anything after it is read, and no line costs more memory than the limit.
 pub fn read_records(path: &Path) -> Result<Vec<Located>, SnapshotError> {
+    use crate::limits::{BoundedLines, LineErrorKind, MAX_LINE_BYTES};
     let io = |err| SnapshotError::Io {
         path: path.to_path_buf(),
         err,
     };
-    let bytes = std::fs::read(path).map_err(io)?;
-    let text: String = if is_gzip(path, &bytes) {
-        let mut s = String::new();
-        flate2::read::MultiGzDecoder::new(&bytes[..])
-            .read_to_string(&mut s)
-            .map_err(|e| SnapshotError::Invalid {
-                path: path.to_path_buf(),
-                line: s.lines().count().max(1),
-                msg: format!("corrupt or truncated gzip data: {e}"),
-            })?;
-        s
+    let invalid = |line, msg| SnapshotError::Invalid {
+        path: path.to_path_buf(),
+        line,
+        msg,
+    };
+    let mut file = BufReader::new(std::fs::File::open(path).map_err(io)?);
+    let gz = is_gzip(path, file.fill_buf().map_err(io)?);
+    let reader: Box<dyn BufRead> = if gz {
+        Box::new(BufReader::new(flate2::bufread::MultiGzDecoder::new(file)))
     } else {
-        String::from_utf8(bytes).map_err(|e| SnapshotError::Invalid {
-            path: path.to_path_buf(),
-            line: 1,
-            msg: format!("not UTF-8 text: {e}"),
-        })?
+        Box::new(file)
     };
     let mut out = Vec::new();
-    for (i, line) in BufReader::new(text.as_bytes()).lines().enumerate() {
-        let line = line.map_err(io)?;
-        if line.trim().is_empty() {
+    for line in BoundedLines::new(reader, MAX_LINE_BYTES, "MAX_LINE_BYTES") {
+        let line = line.map_err(|e| match e.kind {
+            LineErrorKind::Io(err) if gz => {
+                invalid(e.line, format!("corrupt or truncated gzip data: {err}"))
+            }
+            LineErrorKind::Io(err) => io(err),
+            kind => invalid(e.line, kind.to_string()),
+        })?;
+        if line.text.trim().is_empty() {
             continue;
         }
-        let record: Record = serde_json::from_str(&line).map_err(|e| SnapshotError::Invalid {
-            path: path.to_path_buf(),
-            line: i + 1,
-            msg: format!("not a valid snapshot record: {}", json_error(&e)),
+        let record: Record = serde_json::from_str(&line.text).map_err(|e| {
+            invalid(
+                line.number,
+                format!("not a valid snapshot record: {}", json_error(&e)),
+            )
         })?;
         out.push(Located {
             path: path.to_path_buf(),
-            line: i + 1,
+            line: line.number,
             record,
         });
     }
@@ -655,4 +659,45 @@ pub fn cells_to_rec(w: &MiniGrid) -> Vec<CellRec> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 10 item 9: a `.jsonl.gz` whose first line decompresses past the line limit is
+    /// refused at that line, having held at most the limit of it.
+    #[test]
+    fn a_line_past_the_limit_is_refused_at_its_line_item9() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("long.jsonl.gz");
+        let good = std::fs::read(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/fixtures/snapshots/GoToSeq.compact.jsonl.gz"),
+        )
+        .unwrap();
+        let mut first = String::new();
+        std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&good[..]), &mut first)
+            .unwrap();
+        let first = first.lines().next().unwrap().to_string();
+        {
+            let mut gz = flate2::write::GzEncoder::new(
+                std::fs::File::create(&p).unwrap(),
+                flate2::Compression::fast(),
+            );
+            // A good record, then a line one byte over the limit.
+            writeln!(gz, "{first}").unwrap();
+            gz.write_all(&vec![b' '; crate::limits::MAX_LINE_BYTES + 1])
+                .unwrap();
+            gz.write_all(b"\n").unwrap();
+            gz.finish().unwrap();
+        }
+        let e = read_records(&p).unwrap_err().to_string();
+        assert!(
+            e.ends_with(
+                "long.jsonl.gz:2: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"
+            ),
+            "{e}"
+        );
+    }
 }
