@@ -86,6 +86,14 @@ impl TrainConfig {
 
     /// Checks values that would make training impossible.
     pub fn validate(&self) -> Result<(), String> {
+        // A run writes its configuration to config.toml (and `--resume` writes a stored one
+        // back), so it must be printable: TOML integers stop at i64::MAX.
+        if let Err(e) = toml::to_string(self) {
+            return Err(format!(
+                "the configuration cannot be written as TOML: {e} (TOML integers stop at {})",
+                i64::MAX
+            ));
+        }
         if self.batch_transitions == 0 {
             return Err("`batch_transitions` must be at least 1".into());
         }
