@@ -2199,7 +2199,7 @@ fn fuzz_serve_http() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Inputs that still fail (tests/fuzz-corpus/TARGET/known/), one test each, ignored until fixed
+// Inputs that once failed (tests/fuzz-corpus/TARGET/known/), one regression test each
 // ---------------------------------------------------------------------------------------------
 
 /// Found by `fuzz_checkpoint_json`: a stored `checkpoint_every` of 18446744073709551608 (any u64
