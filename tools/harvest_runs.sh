@@ -19,9 +19,10 @@ for done in "$out"/runs/*/*/*/seed*/train_done.json; do
   mkdir -p "$d"
   cp "$run/config.toml" "$d/config.toml"
   python3 "$here/tools/thin_metrics.py" "$run/metrics.jsonl" "$d/metrics.jsonl" 20
+  # Paths inside the summaries name this machine's --out: keep them relative to it (runs/..., data/...).
   for s in "$run"/eval/*/summary.json; do
-    [ -f "$s" ] && cp "$s" "$d/$(basename "$(dirname "$s")").summary.json"
+    [ -f "$s" ] && sed "s|\"$out/|\"|g" "$s" > "$d/$(basename "$(dirname "$s")").summary.json"
   done
-  cp "$run/heldout.json" "$d/heldout.json"
+  sed "s|\"$out/|\"|g" "$run/heldout.json" > "$d/heldout.json"
   echo "$rel"
 done
