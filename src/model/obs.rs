@@ -97,16 +97,7 @@ pub trait ObsFeatures: Send + Sync {
 
     /// As [`ObsFeatures::minigrid_batch`], into a plain row-major buffer.
     fn minigrid_vec(&self, images: &[Image], directions: &[u8]) -> Result<Vec<f32>, ObsError> {
-        if images.len() != directions.len() {
-            return Err(ObsError::Mismatch {
-                index: 0,
-                what: format!(
-                    "{} images but {} directions",
-                    images.len(),
-                    directions.len()
-                ),
-            });
-        }
+        same_lengths(images, directions)?;
         let d = self.dim();
         let mut buf = vec![0f32; images.len() * d];
         for (i, ((image, &direction), out)) in images
@@ -160,11 +151,8 @@ fn check_cell(index: usize, cell: usize, enc: &[u8]) -> Result<(), ObsError> {
     Ok(())
 }
 
-/// Checks MiniGrid observations against the encoding's ranges (object < 11, colour < 6,
-/// state < 3 in every cell, direction < 4): the check every MiniGrid feature map makes while it
-/// builds features, for whoever must refuse corrupt data before using any of it. The error's
-/// `index` is the position in `images`.
-pub fn check_minigrid(images: &[Image], directions: &[u8]) -> Result<(), ObsError> {
+/// A dataset's parallel slices must be as long as each other.
+fn same_lengths(images: &[Image], directions: &[u8]) -> Result<(), ObsError> {
     if images.len() != directions.len() {
         return Err(ObsError::Mismatch {
             index: 0,
@@ -175,6 +163,15 @@ pub fn check_minigrid(images: &[Image], directions: &[u8]) -> Result<(), ObsErro
             ),
         });
     }
+    Ok(())
+}
+
+/// Checks MiniGrid observations against the encoding's ranges (object < 11, colour < 6,
+/// state < 3 in every cell, direction < 4): the check every MiniGrid feature map makes while it
+/// builds features, for whoever must refuse corrupt data before using any of it. The error's
+/// `index` is the position in `images`.
+pub fn check_minigrid(images: &[Image], directions: &[u8]) -> Result<(), ObsError> {
+    same_lengths(images, directions)?;
     for (index, (image, &direction)) in images.iter().zip(directions).enumerate() {
         minigrid(index, &Observation::Minigrid { image, direction })?;
         for (cell, enc) in image.chunks_exact(3).enumerate() {
