@@ -395,12 +395,13 @@ fn check_passes_on_the_healthy_figures_and_names_failing_checks() {
     assert!(r.passed(), "{:#?}", r.lines());
     assert_eq!(r.checks.len(), 5);
     let strict = check::CheckOptions {
-        min_codes_used: Some(21),
+        min_codes_used: Some(20),
         max_recon_mse: Some(0.0),
         ..opts.clone()
     };
     let r = check::run(&strict).unwrap();
     assert!(!r.passed());
+    assert_eq!(r.failures, ["codes-used", "recon-mse"]);
     let last = r.lines().pop().unwrap();
     assert!(last.contains("FAIL (codes-used, recon-mse)"), "{last}");
     // LISA has no decoder: a reconstruction threshold cannot be met.
@@ -423,7 +424,163 @@ fn check_passes_on_the_healthy_figures_and_names_failing_checks() {
         ..opts
     })
     .unwrap_err();
-    assert!(e.contains("training seeds"), "{e}");
+    assert!(e.to_string().contains("training seeds"), "{e}");
+}
+
+/// Issue 12 item 7: impossible thresholds are usage errors before any work, the JSON carries the
+/// overall verdict and the failures, success gates on the Wilson lower bound unless told
+/// otherwise, rollouts report progress on stderr, and `--junit` writes a JUnit report.
+#[test]
+fn check_validates_thresholds_and_gates_on_the_lower_bound_item7() {
+    let base = check::CheckOptions {
+        checkpoint: lcsd_ckpt().to_path_buf(),
+        data: Some(sample_data()),
+        episodes: 6,
+        first_seed: lcsd::data::DEFAULT_EVAL_SEED_START,
+        ..Default::default()
+    };
+    let m = 20; // TrainConfig::babyai's codebook
+    for (o, needle) in [
+        (
+            check::CheckOptions {
+                min_codes_used: Some(m + 1),
+                ..base.clone()
+            },
+            "codebook has 20 codes",
+        ),
+        (
+            check::CheckOptions {
+                min_perplexity: Some(m as f64 + 0.5),
+                ..base.clone()
+            },
+            "at most 20",
+        ),
+        (
+            check::CheckOptions {
+                min_retrieval_top1: Some(4.0),
+                ..base.clone()
+            },
+            "not a fraction",
+        ),
+        (
+            check::CheckOptions {
+                min_success: Some(-0.1),
+                ..base.clone()
+            },
+            "not a fraction",
+        ),
+        (
+            check::CheckOptions {
+                max_recon_mse: Some(f64::NAN),
+                ..base.clone()
+            },
+            "--max-recon-mse",
+        ),
+    ] {
+        match check::run(&o) {
+            Err(check::CheckError::Usage(msg)) => assert!(msg.contains(needle), "{msg}"),
+            other => panic!("expected a usage error containing {needle:?}, got {other:?}"),
+        }
+    }
+    // The success threshold: the point estimate passes where the lower bound does not.
+    let point = check::CheckOptions {
+        min_success: Some(0.0),
+        success_bound: check::SuccessBound::Point,
+        ..base.clone()
+    };
+    let r = check::run(&point).unwrap();
+    let s = r.checks.iter().find(|c| c.name == "success").unwrap();
+    let rate = s.value.unwrap();
+    let n = 6.0;
+    let k = (rate * n).round() as u64;
+    let (lo, _) = lcsd::eval::wilson(k, 6, lcsd::eval::Z_95);
+    assert!(lo < rate || rate == 0.0, "{lo} {rate}");
+    if rate > 0.0 {
+        // A threshold between the lower bound and the rate: point passes, lower fails.
+        let t = (lo + rate) / 2.0;
+        let p = check::run(&check::CheckOptions {
+            min_success: Some(t),
+            ..point.clone()
+        })
+        .unwrap();
+        assert!(p.passed, "{:?}", p.lines());
+        let l = check::run(&check::CheckOptions {
+            min_success: Some(t),
+            success_bound: check::SuccessBound::Lower,
+            ..point.clone()
+        })
+        .unwrap();
+        assert!(!l.passed && l.failures == ["success"], "{:?}", l.lines());
+        let d = &l
+            .checks
+            .iter()
+            .find(|c| c.name == "success")
+            .unwrap()
+            .detail;
+        assert!(d.contains("lower bound"), "{d}");
+    } else {
+        // No success at all: any positive threshold fails under both bounds.
+        let l = check::run(&check::CheckOptions {
+            min_success: Some(0.01),
+            ..point.clone()
+        })
+        .unwrap();
+        assert!(!l.passed);
+    }
+
+    // The CLI: usage errors exit 2 naming the option; JSON has the verdict; progress on stderr;
+    // JUnit written atomically.
+    let ck = lcsd_ckpt().to_string_lossy().into_owned();
+    let data = sample_data().to_string_lossy().into_owned();
+    let (code, _, err) = lcsd_bin(
+        &["check", "--checkpoint", &ck, "--min-retrieval-top1", "4"],
+        "",
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--min-retrieval-top1") && err.contains("not a fraction"),
+        "{err}"
+    );
+    let (code, _, err) = lcsd_bin(
+        &["check", "--checkpoint", &ck, "--min-codes-used", "21"],
+        "",
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--min-codes-used 21 cannot be met"), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let junit = dir.path().join("check.xml");
+    let (code, out, err) = lcsd_bin(
+        &[
+            "check",
+            "--checkpoint",
+            &ck,
+            "--data",
+            &data,
+            "--episodes",
+            "4",
+            "--min-success",
+            "0",
+            "--min-perplexity",
+            "20",
+            "--json",
+            "--junit",
+            junit.to_str().unwrap(),
+        ],
+        "",
+    );
+    assert_eq!(code, 1, "{out}{err}");
+    let v: Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["passed"], false);
+    assert_eq!(v["failures"], serde_json::json!(["perplexity"]));
+    assert!(err.contains("check: rollouts 4/4 episodes"), "{err}");
+    let xml = std::fs::read_to_string(&junit).unwrap();
+    assert!(xml.starts_with("<?xml"), "{xml}");
+    assert!(xml.contains("tests=\"5\" failures=\"1\""), "{xml}");
+    assert!(
+        xml.contains("<testcase classname=\"lcsd.check\" name=\"perplexity\"><failure"),
+        "{xml}"
+    );
+    assert_eq!(xml.matches("<testcase").count(), 5, "{xml}");
 }
 
 fn lcsd_bin(args: &[&str], stdin: &str) -> (i32, String, String) {
@@ -515,7 +672,7 @@ fn headless_cli_runs_scripts_and_checks() {
             "--data",
             &data,
             "--min-perplexity",
-            "1000",
+            "20",
         ],
         "",
     );
@@ -534,4 +691,101 @@ fn no_arguments_without_a_terminal_explains_the_headless_forms() {
         out.contains("explore --script") && out.contains("lcsd check"),
         "{out}"
     );
+}
+
+/// The CPU features that decide which float kernels run (candle's matmul and our fused kernels
+/// dispatch on them at run time), as the golden transcript records them.
+fn cpu_fingerprint() -> String {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let f = [
+            ("avx512f", std::is_x86_feature_detected!("avx512f")),
+            ("avx2", std::is_x86_feature_detected!("avx2")),
+            ("fma", std::is_x86_feature_detected!("fma")),
+            ("f16c", std::is_x86_feature_detected!("f16c")),
+        ];
+        let on: Vec<&str> = f.iter().filter(|(_, on)| *on).map(|(n, _)| *n).collect();
+        format!("x86_64 {}", on.join(" "))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        std::env::consts::ARCH.to_string()
+    }
+}
+
+/// Issue 11's safety net: the headless transcript of every read-only explorer command on the
+/// bundled sample checkpoint and dataset is byte-identical to the committed golden file, so a
+/// restructuring cannot change behaviour unseen. Floats depend on the CPU's kernels: on a CPU
+/// with the features the golden was recorded with the comparison is exact; elsewhere every
+/// command must still succeed with the same outcome kind and the same keys, and the exact check
+/// is reported as not applicable. `LCSD_BLESS=1` rewrites the golden files (review the diff).
+#[test]
+fn golden_headless_transcript_on_the_sample_data() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = root.join("tests/fixtures/golden");
+    let out = Proc::new(env!("CARGO_BIN_EXE_lcsd"))
+        .current_dir(root)
+        .args([
+            "explore",
+            "--script",
+            "tests/fixtures/golden/explore-sample.script",
+            "--json",
+            "--checkpoint",
+            "sample_data/ckpt-gotoseq",
+            "--data",
+            "sample_data/gotoseq-100",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = String::from_utf8(out.stdout).unwrap();
+    let cpu = cpu_fingerprint();
+    if std::env::var_os("LCSD_BLESS").is_some() {
+        std::fs::write(dir.join("explore-sample.jsonl"), &got).unwrap();
+        std::fs::write(dir.join("explore-sample.cpu"), format!("{cpu}\n")).unwrap();
+        return;
+    }
+    let want = std::fs::read_to_string(dir.join("explore-sample.jsonl")).unwrap();
+    let want_cpu = std::fs::read_to_string(dir.join("explore-sample.cpu")).unwrap();
+    let parse = |t: &str| -> Vec<Value> {
+        t.lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let (g, w) = (parse(&got), parse(&want));
+    assert_eq!(g.len(), w.len(), "number of outcomes");
+    for (a, b) in g.iter().zip(&w) {
+        assert_eq!(a["command"], b["command"]);
+        assert_eq!(a["ok"], b["ok"], "{}", a["command"]);
+        let keys = |v: &Value| -> Vec<String> {
+            v["data"]
+                .as_object()
+                .map(|o| o.keys().cloned().collect())
+                .unwrap_or_default()
+        };
+        assert_eq!(keys(a), keys(b), "{}", a["command"]);
+    }
+    if want_cpu.trim() == cpu {
+        if got != want {
+            let first = g
+                .iter()
+                .zip(&w)
+                .position(|(a, b)| a != b)
+                .unwrap_or(g.len());
+            panic!(
+                "the headless transcript changed at outcome {first} ({}):\n got  {}\n want {}",
+                w[first]["command"], g[first], w[first]
+            );
+        }
+    } else {
+        eprintln!(
+            "golden transcript: exact comparison not applicable on this CPU ({cpu}; recorded on \
+             {}); outcomes and keys matched",
+            want_cpu.trim()
+        );
+    }
 }

@@ -169,14 +169,60 @@ pub struct CheckArgs {
     #[arg(long, value_name = "X")]
     pub max_recon_mse: Option<f64>,
     /// Fail unless the top-1 retrieval accuracy of reconstructions is at least X (0..1).
-    #[arg(long, value_name = "X")]
+    #[arg(long, value_name = "X", value_parser = parse_fraction)]
     pub min_retrieval_top1: Option<f64>,
-    /// Fail unless the success rate of the rollouts is at least X (0..1).
-    #[arg(long, value_name = "X")]
+    /// Fail unless the success rate of the rollouts is at least X (0..1); see --success-bound.
+    #[arg(long, value_name = "X", value_parser = parse_fraction)]
     pub min_success: Option<f64>,
-    /// Print one JSON object instead of text lines.
+    /// Which figure must clear --min-success: `lower`, the 95% Wilson lower bound (a pass means
+    /// the policy is very likely that good), or `point`, the success rate itself.
+    #[arg(long, value_name = "lower|point", default_value = "lower")]
+    pub success_bound: check::SuccessBound,
+    /// Print one JSON object (with `passed` and `failures`) instead of text lines.
     #[arg(long)]
     pub json: bool,
+    /// Also write the checks as a JUnit XML report to FILE (for CI systems).
+    #[arg(long, value_name = "FILE")]
+    pub junit: Option<PathBuf>,
+}
+
+/// A fraction from 0 to 1 (a usage error otherwise, before any work).
+fn parse_fraction(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{v} is not a fraction: give a value from 0 to 1 (0.3 means 30%)"
+        ))
+    }
+}
+
+/// Rollout progress on stderr: a bar on a terminal, otherwise a line per tenth (CI logs).
+fn check_progress() -> impl FnMut(usize, usize) {
+    let tty = std::io::stderr().is_terminal();
+    let mut last_tenth = usize::MAX;
+    move |done: usize, total: usize| {
+        if total == 0 {
+            return;
+        }
+        if tty {
+            eprint!("\rcheck: rollouts {done}/{total} episodes");
+            if done == total {
+                eprint!("\r\x1b[K");
+            }
+        } else {
+            let tenth = done * 10 / total;
+            if tenth != last_tenth {
+                last_tenth = tenth;
+                eprintln!("check: rollouts {done}/{total} episodes");
+            }
+        }
+        let _ = std::io::stderr().flush();
+    }
 }
 
 pub fn check(a: CheckArgs) -> Result<ExitCode> {
@@ -191,8 +237,19 @@ pub fn check(a: CheckArgs) -> Result<ExitCode> {
         max_recon_mse: a.max_recon_mse,
         min_retrieval_top1: a.min_retrieval_top1,
         min_success: a.min_success,
+        success_bound: a.success_bound,
     };
-    let report = check::run(&opts).map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(j) = &a.junit {
+        lcsd::tmpfile::check_writable_file(j).map_err(|e| anyhow::anyhow!("--junit: {e}"))?;
+    }
+    let report = check::run_with_progress(&opts, &mut check_progress()).map_err(|e| match e {
+        check::CheckError::Usage(m) => anyhow::anyhow!("{m} (see `lcsd check --help`)"),
+        check::CheckError::Failed(m) => anyhow::anyhow!(m),
+    })?;
+    if let Some(j) = &a.junit {
+        lcsd::tmpfile::write_atomic(j, report.junit().as_bytes())
+            .map_err(|e| anyhow::anyhow!("--junit: {e}"))?;
+    }
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -1,6 +1,13 @@
 //! `lcsd check`: a CI gate on one checkpoint. It measures what the explorer shows (codebook
 //! usage, reconstruction, retrieval, success on unseen level seeds) and compares each figure
 //! with a threshold; a check without a threshold is reported for information.
+//!
+//! Thresholds are validated before any work against what the checkpoint can reach (a fraction
+//! above 1, more codes than the codebook holds, a perplexity above the codebook size): such a
+//! gate could never pass, so it is a usage error rather than a failed check. The success check
+//! gates on the Wilson lower bound by default ([`SuccessBound`]), so a lucky handful of rollouts
+//! does not pass a threshold the policy does not reach. The report carries its overall verdict
+//! and the list of failed checks, and renders as text lines, JSON or JUnit XML.
 
 use super::state::{episode_skill_ids, load_checkpoint_dir};
 use crate::data::Dataset;
@@ -24,6 +31,105 @@ pub struct CheckOptions {
     pub max_recon_mse: Option<f64>,
     pub min_retrieval_top1: Option<f64>,
     pub min_success: Option<f64>,
+    /// Which figure of the success rate must clear `min_success`.
+    pub success_bound: SuccessBound,
+}
+
+/// The figure of the success rate that the success threshold applies to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SuccessBound {
+    /// The lower end of the 95% Wilson interval (the default: a pass means the policy is very
+    /// likely at least that good).
+    #[default]
+    Lower,
+    /// The point estimate successes / episodes.
+    Point,
+}
+
+impl std::str::FromStr for SuccessBound {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "lower" => Ok(Self::Lower),
+            "point" => Ok(Self::Point),
+            _ => Err(format!(
+                "unknown success bound {s:?} (expected lower or point)"
+            )),
+        }
+    }
+}
+
+/// Why `lcsd check` did not produce a report.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum CheckError {
+    /// A threshold that can never be met (or is not a number): the command line is wrong.
+    Usage(String),
+    /// The checkpoint, dataset or rollouts could not be read or run.
+    Failed(String),
+}
+
+impl std::fmt::Display for CheckError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CheckError::Usage(m) | CheckError::Failed(m) => f.write_str(m),
+        }
+    }
+}
+
+impl std::error::Error for CheckError {}
+
+impl From<String> for CheckError {
+    fn from(m: String) -> Self {
+        CheckError::Failed(m)
+    }
+}
+
+impl From<&str> for CheckError {
+    fn from(m: &str) -> Self {
+        CheckError::Failed(m.to_string())
+    }
+}
+
+/// Refuses thresholds that cannot be met by a checkpoint with `num_codes` codes (or that are not
+/// finite numbers), naming the option and the reachable range.
+pub fn validate_thresholds(o: &CheckOptions, num_codes: usize) -> Result<(), CheckError> {
+    let usage = |m: String| Err(CheckError::Usage(m));
+    for (flag, v) in [
+        ("--min-retrieval-top1", o.min_retrieval_top1),
+        ("--min-success", o.min_success),
+    ] {
+        if let Some(v) = v {
+            if !(0.0..=1.0).contains(&v) {
+                return usage(format!(
+                    "{flag} {v} is not a fraction: give a value from 0 to 1 (0.3 means 30%)"
+                ));
+            }
+        }
+    }
+    if let Some(v) = o.max_recon_mse {
+        if !v.is_finite() || v < 0.0 {
+            return usage(format!(
+                "--max-recon-mse {v} cannot be met: a mean squared error is a finite number >= 0"
+            ));
+        }
+    }
+    if let Some(n) = o.min_codes_used {
+        if n > num_codes {
+            return usage(format!(
+                "--min-codes-used {n} cannot be met: the checkpoint's codebook has {num_codes} codes"
+            ));
+        }
+    }
+    if let Some(p) = o.min_perplexity {
+        if !p.is_finite() || p > num_codes as f64 {
+            return usage(format!(
+                "--min-perplexity {p} cannot be met: the perplexity exp(H(z)) of {num_codes} codes \
+                 is at most {num_codes}"
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// A check's verdict.
@@ -53,13 +159,75 @@ pub struct CheckResult {
 pub struct CheckReport {
     pub checkpoint: String,
     pub method: String,
+    /// No check failed.
+    pub passed: bool,
+    /// The names of the failed checks, in order.
+    pub failures: Vec<&'static str>,
     pub checks: Vec<CheckResult>,
 }
 
 impl CheckReport {
+    fn new(checkpoint: String, method: String, checks: Vec<CheckResult>) -> Self {
+        let failures: Vec<&'static str> = checks
+            .iter()
+            .filter(|c| c.verdict == Verdict::Fail)
+            .map(|c| c.name)
+            .collect();
+        CheckReport {
+            checkpoint,
+            method,
+            passed: failures.is_empty(),
+            failures,
+            checks,
+        }
+    }
+
     /// No check failed.
     pub fn passed(&self) -> bool {
-        self.checks.iter().all(|c| c.verdict != Verdict::Fail)
+        self.passed
+    }
+
+    /// The report as a JUnit XML document (one test case per check; informational checks pass
+    /// with their figure as output, unmeasurable optional ones are skipped), for CI systems.
+    pub fn junit(&self) -> String {
+        let esc = |s: &str| {
+            s.replace('&', "&amp;")
+                .replace('<', "&lt;")
+                .replace('>', "&gt;")
+                .replace('"', "&quot;")
+        };
+        let skipped = self
+            .checks
+            .iter()
+            .filter(|c| c.verdict == Verdict::Skip)
+            .count();
+        let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
+        x.push_str(&format!(
+            "<testsuites name=\"lcsd check\" tests=\"{n}\" failures=\"{f}\" skipped=\"{skipped}\">\n\
+             <testsuite name=\"{name}\" tests=\"{n}\" failures=\"{f}\" skipped=\"{skipped}\">\n",
+            n = self.checks.len(),
+            f = self.failures.len(),
+            name = esc(&format!("lcsd check {} {}", self.method, self.checkpoint)),
+        ));
+        for c in &self.checks {
+            x.push_str(&format!(
+                "  <testcase classname=\"lcsd.check\" name=\"{}\">",
+                esc(c.name)
+            ));
+            match c.verdict {
+                Verdict::Fail => x.push_str(&format!(
+                    "<failure message=\"{m}\">{m}</failure>",
+                    m = esc(&c.detail)
+                )),
+                Verdict::Skip => x.push_str(&format!("<skipped message=\"{}\"/>", esc(&c.detail))),
+                Verdict::Pass | Verdict::Info => {
+                    x.push_str(&format!("<system-out>{}</system-out>", esc(&c.detail)))
+                }
+            }
+            x.push_str("</testcase>\n");
+        }
+        x.push_str("</testsuite>\n</testsuites>\n");
+        x
     }
 
     /// One line per check, then the overall verdict.
@@ -77,12 +245,7 @@ impl CheckReport {
                 format!("{tag} {:<15} {}", c.name, c.detail)
             })
             .collect();
-        let failed: Vec<&str> = self
-            .checks
-            .iter()
-            .filter(|c| c.verdict == Verdict::Fail)
-            .map(|c| c.name)
-            .collect();
+        let failed = &self.failures;
         out.push(if failed.is_empty() {
             format!("check: PASS ({} {})", self.method, self.checkpoint)
         } else {
@@ -150,13 +313,17 @@ struct Rollouts {
 }
 
 /// The evaluator's rollouts (all cores, deterministic, refusing training seeds).
-fn rollouts(o: &CheckOptions, level: Level) -> Result<Rollouts, String> {
+fn rollouts(
+    o: &CheckOptions,
+    level: Level,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Rollouts, String> {
     let opts = crate::eval::EvalOptions {
         level: Some(level),
         first_seed: Some(o.first_seed),
         ..crate::eval::EvalOptions::new(&o.checkpoint, o.episodes, 0)
     };
-    let s = crate::eval::evaluate(&opts, &mut |_, _| {}).map_err(|e| e.to_string())?;
+    let s = crate::eval::evaluate(&opts, progress).map_err(|e| e.to_string())?;
     Ok(Rollouts {
         successes: s.successes as u64,
         n: s.episodes as u64,
@@ -194,16 +361,25 @@ fn codebook_check(
 }
 
 /// Runs every check.
-pub fn run(o: &CheckOptions) -> Result<CheckReport, String> {
-    let c = load_checkpoint_dir(&o.checkpoint).map_err(|e| e.0)?;
+pub fn run(o: &CheckOptions) -> Result<CheckReport, CheckError> {
+    run_with_progress(o, &mut |_, _| {})
+}
+
+/// [`run`], calling `progress(done, total)` as the success rollouts finish episodes.
+pub fn run_with_progress(
+    o: &CheckOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<CheckReport, CheckError> {
+    let c = load_checkpoint_dir(&o.checkpoint).map_err(|e| CheckError::Failed(e.0))?;
     let cfg = c.policy.cfg.clone();
     let m = cfg.num_codes;
+    validate_thresholds(o, m)?;
     let mut checks = Vec::new();
     let ds = match &o.data {
         Some(p) => {
             let ds = Dataset::open(p).map_err(|e| e.to_string())?;
             if ds.is_empty() {
-                return Err(format!("{}: the dataset has no episodes", p.display()));
+                return Err(format!("{}: the dataset has no episodes", p.display()).into());
             }
             Some(ds)
         }
@@ -221,7 +397,7 @@ pub fn run(o: &CheckOptions) -> Result<CheckReport, String> {
     // Rollouts: for the success check, and for the codebook when there is no dataset.
     let need_rollouts = o.min_success.is_some() || (ds.is_none() && cfg.method.uses_skills());
     let ro = if need_rollouts && o.episodes > 0 {
-        Some(rollouts(o, level)?)
+        Some(rollouts(o, level, progress)?)
     } else {
         None
     };
@@ -378,22 +554,34 @@ pub fn run(o: &CheckOptions) -> Result<CheckReport, String> {
         Some(r) if o.min_success.is_some() || r.n > 0 => {
             let rate = r.successes as f64 / r.n.max(1) as f64;
             let (lo, hi) = wilson(r.successes, r.n, Z_95);
-            checks.push(at_least(
+            let (gated, which) = match o.success_bound {
+                SuccessBound::Lower => (lo, "the 95% lower bound"),
+                SuccessBound::Point => (rate, "the success rate"),
+            };
+            let shown = format!(
+                "{}/{} = {:.1}% on {} seeds {}.. (95% CI {:.1}-{:.1}%)",
+                r.successes,
+                r.n,
+                rate * 100.0,
+                r.level,
+                o.first_seed,
+                lo * 100.0,
+                hi * 100.0
+            );
+            let mut res = at_least(
                 "success",
-                rate,
+                gated,
                 o.min_success,
-                format!(
-                    "{}/{} = {:.1}% on {} seeds {}.. (95% CI {:.1}-{:.1}%)",
-                    r.successes,
-                    r.n,
-                    rate * 100.0,
-                    r.level,
-                    o.first_seed,
-                    lo * 100.0,
-                    hi * 100.0
-                ),
+                if o.min_success.is_some() {
+                    format!("{shown}; {which} {:.1}%", gated * 100.0)
+                } else {
+                    shown
+                },
                 |v| format!("{:.1}%", v * 100.0),
-            ));
+            );
+            // The value stays the success rate; the gated figure is in the detail.
+            res.value = Some(rate);
+            checks.push(res);
         }
         _ => checks.push(unmeasured(
             "success",
@@ -405,9 +593,9 @@ pub fn run(o: &CheckOptions) -> Result<CheckReport, String> {
             },
         )),
     }
-    Ok(CheckReport {
-        checkpoint: c.dir.display().to_string(),
-        method: cfg.method.to_string(),
+    Ok(CheckReport::new(
+        c.dir.display().to_string(),
+        cfg.method.to_string(),
         checks,
-    })
+    ))
 }
