@@ -144,3 +144,159 @@ fn reference_bot_failures_are_reproduced() {
     );
     assert!(seen.contains_key("truncated"), "{seen:?}");
 }
+
+/// The three PutNext levels whose agent starts carrying the object to move. MiniGrid's
+/// `PutNext.reset` takes that object out of its cell into the agent's hands after the verifier was
+/// reset, so the move description still tracks it (at the cell it was taken from, until a drop).
+const PUTNEXT_CARRYING: [&str; 3] = [
+    "PutNextS5N2Carrying",
+    "PutNextS6N3Carrying",
+    "PutNextS7N4Carrying",
+];
+
+/// Our own records of the PutNext*Carrying levels (detailed and compact, written to a file and
+/// read back) replay exactly, with our bot and with the recorded actions. They used to fail at
+/// "step 0: instr desc #0 matches: expected [[x, y]], got []": the replay rebuilt the carried
+/// object in the agent's hands without ever putting it where the descriptions had matched it.
+#[test]
+fn own_records_replay_exactly_putnext_carrying_item12() {
+    use lcsd::env::babyai::record::record_episode;
+    use lcsd::env::babyai::replay::RecordedActions;
+    use lcsd::env::babyai::snapshot::write_records;
+    let dir = tempfile::tempdir().unwrap();
+    for name in PUTNEXT_CARRYING {
+        let level = Level::from_name(name).unwrap();
+        for detailed in [true, false] {
+            let records: Vec<_> = (0..12u64)
+                .map(|seed| record_episode(level, seed, detailed))
+                .collect();
+            let path = dir.path().join(format!("{name}.{detailed}.jsonl.gz"));
+            write_records(&path, &records).unwrap();
+            let back = read_records(&path).unwrap();
+            assert_eq!(back.len(), records.len());
+            for r in &back {
+                let rec = &r.record;
+                let what = format!("{name} seed {} (detailed {detailed})", rec.seed);
+                // The move description matched the carried object in the cell it left empty.
+                let carried = rec.init.carrying.as_ref().expect(&what);
+                let lcsd::env::babyai::snapshot::InstrRec::Putnext { mv, .. } = &rec.instr else {
+                    panic!("{what}: not a putnext instruction");
+                };
+                let objs = mv.match_objs.as_ref().unwrap();
+                let cells = mv.matches.as_ref().unwrap();
+                let k = objs
+                    .iter()
+                    .position(|(t, c)| *t == carried.typ && *c == carried.color)
+                    .expect(&what);
+                let [x, y] = cells[k];
+                assert_eq!(
+                    rec.init.grid_enc[x as usize][y as usize],
+                    [1, 0, 0],
+                    "{what}"
+                );
+                check_record(rec, &mut BotSource::default())
+                    .unwrap_or_else(|d| panic!("{what}, our bot: {d}"));
+                check_record(rec, &mut RecordedActions::new(&rec.actions))
+                    .unwrap_or_else(|d| panic!("{what}, recorded actions: {d}"));
+                // As MiniGrid's bot (its docstring: "unable to solve the bonus PutNextCarrying
+                // configurations"), ours explores until nothing is left and gives up.
+                assert_eq!(rec.outcome, "bot_exception:AssertionError", "{what}");
+            }
+        }
+    }
+}
+
+/// MiniGrid's own bot-protocol records of the PutNext*Carrying levels (the `bot` subset of
+/// `PutNextCarrying.detailed.jsonl.gz`): our bot takes the same actions with the same subgoal stack
+/// at every step and fails at the same step with the same exception, and our own record of the
+/// seed is the same record.
+#[test]
+fn reference_bot_records_replay_putnext_carrying_item12() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/snapshots/PutNextCarrying.detailed.jsonl.gz");
+    let records = read_records(&path).unwrap_or_else(|e| panic!("{e}"));
+    let mut per_level = std::collections::BTreeMap::new();
+    for r in records
+        .iter()
+        .filter(|r| r.record.subset.as_deref() == Some("bot"))
+    {
+        let rec = &r.record;
+        assert!(rec.init.carrying.is_some(), "line {}", r.line);
+        assert_eq!(
+            rec.outcome, "bot_exception:AssertionError",
+            "line {}",
+            r.line
+        );
+        check_record(rec, &mut BotSource::default())
+            .unwrap_or_else(|d| panic!("line {} ({} seed {}): {d}", r.line, rec.level, rec.seed));
+        // Our generator, bot and record writer give the same record, field for field (its
+        // reset image included: the object still on the floor), apart from the informational
+        // `subset` and the exception's message.
+        let level = Level::from_name(&rec.level).unwrap();
+        let mut ours = lcsd::env::babyai::record::record_episode(level, rec.seed, true);
+        ours.subset = rec.subset.clone();
+        assert!(ours.bot_exception_message.is_some());
+        ours.bot_exception_message = rec.bot_exception_message.clone();
+        assert_eq!(&ours, rec, "line {}", r.line);
+        *per_level.entry(rec.level.clone()).or_insert(0) += 1;
+    }
+    for name in PUTNEXT_CARRYING {
+        let n = per_level.get(&format!("BabyAI-{name}-v0")).copied();
+        assert!(n >= Some(3), "{name}: {n:?} bot records in {per_level:?}");
+    }
+}
+
+/// PickupDist's colour-only descriptions ("pick up a grey object"): in MiniGrid walls are grey
+/// objects, so such a description also matches every wall; the article is "a" and the recorded
+/// `matches` list the walls. Our own records of seeds 0..199 replay exactly and equal MiniGrid's
+/// (`PickupDist.compact.jsonl.gz`, made by `tools/make_fixtures.py`) field for field, apart from
+/// the informational `subset`; MiniGrid's replay with our bot. Our records used to say "a grey
+/// object" while their replay computed "the grey object".
+#[test]
+fn own_and_reference_records_replay_pickupdist_walls_item12() {
+    use lcsd::env::babyai::record::record_episode;
+    use lcsd::env::babyai::replay::RecordedActions;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/snapshots/PickupDist.compact.jsonl.gz");
+    let reference = read_records(&path).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(reference.len(), 200);
+    let level = Level::from_name("PickupDist").unwrap();
+    let mut walls = 0;
+    for r in &reference {
+        let theirs = &r.record;
+        let what = format!("PickupDist seed {}", theirs.seed);
+        check_record(theirs, &mut BotSource::default())
+            .unwrap_or_else(|d| panic!("{what}, MiniGrid's record, our bot: {d}"));
+        for detailed in [false, true] {
+            let ours = record_episode(level, theirs.seed, detailed);
+            check_record(&ours, &mut BotSource::default())
+                .unwrap_or_else(|d| panic!("{what}, our record, our bot: {d}"));
+            check_record(&ours, &mut RecordedActions::new(&ours.actions))
+                .unwrap_or_else(|d| panic!("{what}, our record, recorded actions: {d}"));
+            if !detailed {
+                let mut ours = ours;
+                ours.subset = theirs.subset.clone();
+                ours.bot_exception_message = None;
+                assert_eq!(&ours, theirs, "{what}");
+            }
+        }
+        let lcsd::env::babyai::snapshot::InstrRec::Pickup { desc } = &theirs.instr else {
+            panic!("{what}: {:?}", theirs.instr);
+        };
+        if desc
+            .match_objs
+            .as_ref()
+            .unwrap()
+            .iter()
+            .any(|(t, _)| t == "wall")
+        {
+            walls += 1;
+            assert!(
+                theirs.mission.starts_with("pick up a grey object"),
+                "{what}"
+            );
+        }
+    }
+    // Seeds whose description matches the walls ("a grey object"): 14 of the 200.
+    assert_eq!(walls, 14);
+}

@@ -4,7 +4,7 @@
 
 use super::instr::{Instr, InstrSpec, Status};
 use super::layout::RoomLayout;
-use crate::env::grid::{Action, Image, MiniGrid};
+use crate::env::grid::{Action, Cell, Image, MiniGrid, ObjId, Pos};
 
 /// What one `step` returned.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -22,6 +22,9 @@ pub struct BabyAiEnv {
     pub layout: RoomLayout,
     pub instr: Instr,
     pub mission: String,
+    /// The observation `reset()` returned, where it is not the observation of the current state:
+    /// set by [`BabyAiEnv::start_carrying`], cleared by the first [`BabyAiEnv::step`].
+    pub reset_obs: Option<Image>,
 }
 
 impl BabyAiEnv {
@@ -44,16 +47,35 @@ impl BabyAiEnv {
             layout,
             instr,
             mission,
+            reset_obs: None,
         }
     }
 
-    /// The current observation image.
+    /// PutNext's `start_carrying`, run after the reset: `grid.set(*obj_a.init_pos, None)`,
+    /// `carrying = obj_a`. The object is taken from its cell `at` into the agent's hands after
+    /// the verifier was reset, so the descriptions still track it (and its old cell, until a drop
+    /// re-scans the positions), and its `cur_pos` is left as it was. MiniGrid's `reset()` returns
+    /// the observation it computed before: the object still on the floor, the hands empty; [`obs`]
+    /// returns that observation until the first step.
+    ///
+    /// [`obs`]: BabyAiEnv::obs
+    pub fn start_carrying(&mut self, id: ObjId, at: Pos) {
+        self.reset_obs = Some(self.world.gen_obs());
+        self.world.grid.set(at, Cell::Empty);
+        self.world.carrying = Some(id);
+    }
+
+    /// The current observation image (before the first step: the one `reset()` returned).
     pub fn obs(&self) -> Image {
-        self.world.gen_obs()
+        match self.reset_obs {
+            Some(img) => img,
+            None => self.world.gen_obs(),
+        }
     }
 
     /// `RoomGridLevel.step`.
     pub fn step(&mut self, action: Action) -> StepResult {
+        self.reset_obs = None;
         let base = self.world.step_base(action);
         if action == Action::Drop {
             self.instr.update_objs_poss(&self.world, &self.layout);

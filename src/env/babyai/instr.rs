@@ -114,8 +114,8 @@ impl ObjDesc {
         for i in 0..w.grid.width {
             for j in 0..w.grid.height {
                 let p = Pos::new(i, j);
-                // Walls are never described by the generators (the type is always given); they are
-                // not tracked objects here.
+                // Walls are not tracked objects here; `matching_walls` lists those MiniGrid's
+                // matcher finds (for the article and the recorded matches).
                 let Cell::Obj(id) = w.grid.get(p) else {
                     continue;
                 };
@@ -146,11 +146,62 @@ impl ObjDesc {
         }
     }
 
-    /// `ObjDesc.surface`: resolves the description, then "the/a [colour] type [location]".
+    /// `ObjDesc.surface`: resolves the description, then "the/a [colour] type [location]". The
+    /// article counts the walls MiniGrid's matcher also finds (see [`ObjDesc::matching_walls`]).
     pub fn surface(&mut self, w: &MiniGrid, layout: &RoomLayout) -> String {
         self.find_matching_objs(w, layout, true);
-        let article = if self.obj_set.len() > 1 { "a " } else { "the " };
+        let n = self.obj_set.len() + self.matching_walls(w, layout).len();
+        let article = if n > 1 { "a " } else { "the " };
         format!("{article}{}", describe(&self.spec))
+    }
+
+    /// The walls `find_matching_objs` adds to `obj_set` (and their cells to `obj_poss`) in
+    /// MiniGrid, where walls are grey objects: a description with no type and a grey (or no)
+    /// colour matches each wall (with a location word, those inside the start room on that side),
+    /// in scan order. Only PickupDist's colour-only descriptions are like that ("pick up a grey
+    /// object"). We track no walls: they can be neither picked up nor put anywhere, so only the
+    /// mission's article and the recorded `matches` depend on them.
+    pub fn matching_walls(&self, w: &MiniGrid, layout: &RoomLayout) -> Vec<Pos> {
+        let mut out = Vec::new();
+        if self.spec.typ.is_some() || self.spec.color.is_some_and(|c| c != Color::Grey) {
+            return out;
+        }
+        let agent_room = layout.room_from_pos(w.agent_pos);
+        let (x, y) = DIR_TO_VEC[(w.agent_dir & 3) as usize];
+        let d1 = Pos::new(x, y);
+        for i in 0..w.grid.width {
+            for j in 0..w.grid.height {
+                let p = Pos::new(i, j);
+                if w.grid.get(p) != Cell::Wall {
+                    continue;
+                }
+                if let Some(loc) = self.spec.loc {
+                    if !layout.pos_inside(agent_room, p) || !loc.contains(p - w.agent_pos, d1) {
+                        continue;
+                    }
+                }
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    /// What MiniGrid's `obj_poss` holds right after `reset_verifier`, as `(cell, type, colour)`
+    /// in scan order: the tracked objects' cells merged with [`ObjDesc::matching_walls`]. Only
+    /// meaningful on the start state (later, drops re-scan `obj_poss` apart from `obj_set`).
+    pub fn start_matches(&self, w: &MiniGrid, layout: &RoomLayout) -> Vec<(Pos, ObjType, Color)> {
+        let mut out: Vec<(Pos, ObjType, Color)> = self
+            .obj_poss
+            .iter()
+            .zip(&self.obj_set)
+            .map(|(&p, &id)| (p, w.obj(id).kind, w.obj(id).color))
+            .collect();
+        let walls = self.matching_walls(w, layout);
+        if !walls.is_empty() {
+            out.extend(walls.into_iter().map(|p| (p, ObjType::Wall, Color::Grey)));
+            out.sort_by_key(|&(p, _, _)| (p.x, p.y));
+        }
+        out
     }
 }
 

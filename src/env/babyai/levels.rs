@@ -786,27 +786,12 @@ fn run_level(
     };
     *rng = rg.rng.clone();
     let RoomGrid { world, layout, .. } = rg;
-    let spec = mission.spec;
-    // MiniGrid's walls are objects, so a description with no type and a grey (or no) colour also
-    // matches every wall: the article is always "a". Our descriptions do not track walls.
-    let matches_walls =
-        |d: &DescSpec| d.typ.is_none() && matches!(d.color, None | Some(Color::Grey));
-    let wall_desc = match &spec {
-        InstrSpec::Pickup(d) | InstrSpec::GoTo(d) | InstrSpec::Open(d) => matches_walls(d),
-        _ => false,
-    };
-    let mut env = BabyAiEnv::start(world, layout, spec, max_steps);
-    if wall_desc {
-        if let Some(k) = env.mission.find(" the ") {
-            env.mission.replace_range(k..k + 5, " a ");
-        }
-    }
+    // The mission's article counts the walls a colour-only grey description matches in MiniGrid
+    // (`ObjDesc::matching_walls`), here and when a record is replayed.
+    let mut env = BabyAiEnv::start(world, layout, mission.spec, max_steps);
     if let Some(id) = mission.carry {
-        // PutNext(start_carrying): `grid.set(*obj_a.init_pos, None)`, `carrying = obj_a`
-        // (its `cur_pos` is left as it was).
         let p = env.world.obj(id).init_pos;
-        env.world.grid.set(p, Cell::Empty);
-        env.world.carrying = Some(id);
+        env.start_carrying(id, p);
     }
     (env, rejected)
 }

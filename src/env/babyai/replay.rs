@@ -109,11 +109,16 @@ pub fn check_record(rec: &Record, src: &mut dyn ActionSource) -> Result<ReplayOk
     if let Some(m) = level.fixed_max_steps() {
         env.world.max_steps = m;
     }
-    // Description matches against the start state, in pre-order.
+    // Description matches against the start state, in pre-order (with the walls MiniGrid's
+    // matcher also finds, see `ObjDesc::matching_walls`).
     let recorded = snapshot::descs_preorder(&rec.instr);
     for (k, (r, d)) in recorded.iter().zip(&env.instr.descs).enumerate() {
         if let Some(m) = &r.matches {
-            let got: Vec<[i32; 2]> = d.obj_poss.iter().map(|p| [p.x, p.y]).collect();
+            let got: Vec<[i32; 2]> = d
+                .start_matches(&env.world, &env.layout)
+                .iter()
+                .map(|(p, _, _)| [p.x, p.y])
+                .collect();
             if *m != got {
                 return Err(div(0, &format!("instr desc #{k} matches"), m, got));
             }

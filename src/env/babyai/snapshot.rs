@@ -257,50 +257,50 @@ fn json_error(e: &serde_json::Error) -> String {
     format!("{msg} (column {})", e.column())
 }
 
-/// Writes records as JSON Lines (gzip when the path ends in `.gz`), atomically: to a temporary file
-/// beside the target, then renamed.
+/// Writes records as JSON Lines (gzip when the path ends in `.gz`), atomically and durably, as
+/// every lcsd writer does ([`crate::tmpfile`]): to a temporary file `.NAME.tmp.PID.N` beside the
+/// target (removed again if anything fails; left by a killed process, it is one that
+/// [`crate::tmpfile::sweep_stale`] removes), fsynced, renamed over the target, and the folder
+/// fsynced. An error names the file and what was being done.
 pub fn write_records(path: &Path, records: &[Record]) -> std::io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
-    let dir = dir.unwrap_or(Path::new("."));
-    let mut tmp = tempfile_in(dir, path)?;
-    {
-        let gz = path.extension().is_some_and(|e| e == "gz");
-        let mut w: Box<dyn Write> = if gz {
-            Box::new(flate2::write::GzEncoder::new(
-                &mut tmp.1,
-                flate2::Compression::default(),
-            ))
-        } else {
-            Box::new(std::io::BufWriter::new(&mut tmp.1))
-        };
-        for r in records {
-            serde_json::to_writer(&mut w, r)?;
-            w.write_all(b"\n")?;
-        }
-        w.flush()?;
+    use crate::tmpfile::{self, FsError, TempFile};
+    let fs_err = |e: FsError| std::io::Error::new(e.err.kind(), e.to_string());
+    let (tmp, file) = TempFile::create_for(path).map_err(fs_err)?;
+    let werr = |e: std::io::Error| {
+        fs_err(FsError {
+            path: tmp.path().to_path_buf(),
+            action: "writing",
+            err: e,
+        })
+    };
+    let mut w = std::io::BufWriter::new(file);
+    if path.extension().is_some_and(|e| e == "gz") {
+        let mut gz = flate2::write::GzEncoder::new(&mut w, flate2::Compression::default());
+        write_lines(&mut gz, records).map_err(werr)?;
+        // `finish` writes the gzip trailer and reports its errors (a drop would swallow them).
+        gz.finish().map_err(werr)?;
+    } else {
+        write_lines(&mut w, records).map_err(werr)?;
     }
-    tmp.1.sync_all()?;
-    std::fs::rename(&tmp.0, path)
+    let file = w.into_inner().map_err(|e| werr(e.into_error()))?;
+    file.sync_all().map_err(|e| {
+        fs_err(FsError {
+            path: tmp.path().to_path_buf(),
+            action: "syncing",
+            err: e,
+        })
+    })?;
+    drop(file);
+    tmp.commit(path).map_err(fs_err)?;
+    tmpfile::sync_dir(tmpfile::parent(path)).map_err(fs_err)
 }
 
-fn tempfile_in(dir: &Path, target: &Path) -> std::io::Result<(PathBuf, std::fs::File)> {
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "snapshot".into());
-    for k in 0..1000u32 {
-        let p = dir.join(format!(".{name}.tmp{}.{k}", std::process::id()));
-        match std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&p)
-        {
-            Ok(f) => return Ok((p, f)),
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => return Err(e),
-        }
+fn write_lines(w: &mut impl Write, records: &[Record]) -> std::io::Result<()> {
+    for r in records {
+        serde_json::to_writer(&mut *w, r)?;
+        w.write_all(b"\n")?;
     }
-    Err(std::io::Error::other("cannot create a temporary file"))
+    Ok(())
 }
 
 fn parse_color(s: &str) -> Result<Color, String> {
@@ -541,6 +541,7 @@ impl Record {
         }
         w.agent_pos = agent;
         w.agent_dir = self.init.agent_dir;
+        let mut carried = None;
         if let Some(c) = &self.init.carrying {
             let typ: ObjType = c.typ.parse().map_err(|e| format!("init.carrying: {e}"))?;
             if !typ.can_pickup() {
@@ -548,29 +549,87 @@ impl Record {
             }
             let color = parse_color(&c.color).map_err(|e| format!("init.carrying: {e}"))?;
             let id = w.new_obj(WorldObj::new(typ, color));
-            w.carrying = Some(id);
+            match self.carried_from(&w, typ, color)? {
+                // PutNext's `start_carrying`: on the floor while the mission and the verifier
+                // are computed, then taken into the agent's hands.
+                Some(p) => {
+                    w.put_obj(id, p);
+                    carried = Some((id, p));
+                }
+                None => w.carrying = Some(id),
+            }
         }
         let spec = parse_instr(&self.instr).map_err(|e| format!("instr: {e}"))?;
-        Ok(BabyAiEnv::start(w, layout, spec, None))
+        let mut env = BabyAiEnv::start(w, layout, spec, None);
+        if let Some((id, p)) = carried {
+            env.start_carrying(id, p);
+        }
+        Ok(env)
+    }
+
+    /// Where the object the agent holds at the start lay when the verifier was reset, if it lay
+    /// anywhere. MiniGrid's PutNext with `start_carrying` takes the object out of its cell after
+    /// `reset_verifier` (`BabyAiEnv::start_carrying`), so its description still tracks it and
+    /// lists that cell in `matches` (paired with the object in `match_objs`) although
+    /// `init.grid_enc` has the cell empty. A recorded match on an empty cell arises no other way.
+    /// `None` when no description matches an empty cell that could have held the carried object
+    /// (a hand-made record: the carried object is then tracked by no description); an error when
+    /// the matches name two such cells.
+    fn carried_from(
+        &self,
+        w: &MiniGrid,
+        typ: ObjType,
+        color: Color,
+    ) -> Result<Option<Pos>, String> {
+        let mut found: Vec<Pos> = Vec::new();
+        for d in descs_preorder(&self.instr) {
+            let (Some(matches), Ok(spec)) = (&d.matches, parse_desc(d)) else {
+                continue;
+            };
+            if spec.typ.is_some_and(|t| t != typ) || spec.color.is_some_and(|c| c != color) {
+                continue;
+            }
+            for (j, &[x, y]) in matches.iter().enumerate() {
+                let p = Pos::new(x, y);
+                if !w.grid.in_bounds(p) || w.grid.get(p) != Cell::Empty || p == w.agent_pos {
+                    continue;
+                }
+                let paired = d.match_objs.as_ref().map(|objs| objs.get(j));
+                if let Some(obj) = paired {
+                    if obj.is_none_or(|(t, c)| *t != typ.name() || *c != color.name()) {
+                        continue;
+                    }
+                }
+                if !found.contains(&p) {
+                    found.push(p);
+                }
+                if found.len() > 1 {
+                    return Err(format!(
+                        "init.carrying: the instr descriptions match two empty cells, ({}, {}) and ({x}, {y}), that could have held the carried {color} {typ}; at most one can (the cell it was taken from after the reset)",
+                        found[0].x, found[0].y
+                    ));
+                }
+            }
+        }
+        Ok(found.pop())
     }
 }
 
-/// The recorded form of a description resolved in `env` (surface phrase and matches).
+/// The recorded form of a description resolved in the start state `env` (surface phrase and
+/// matches, walls included as MiniGrid's matcher finds them: see `ObjDesc::matching_walls`).
 pub fn desc_to_rec(env: &BabyAiEnv, d: &ObjDesc) -> DescRec {
-    let article = if d.obj_set.len() > 1 { "a " } else { "the " };
+    let matches = d.start_matches(&env.world, &env.layout);
+    let article = if matches.len() > 1 { "a " } else { "the " };
     DescRec {
         typ: d.spec.typ.map(|t| t.name().to_string()),
         color: d.spec.color.map(|c| c.name().to_string()),
         loc: d.spec.loc.map(|l| l.name().to_string()),
         surface: Some(format!("{article}{}", super::instr::describe(&d.spec))),
-        matches: Some(d.obj_poss.iter().map(|p| [p.x, p.y]).collect()),
+        matches: Some(matches.iter().map(|(p, _, _)| [p.x, p.y]).collect()),
         match_objs: Some(
-            d.obj_set
+            matches
                 .iter()
-                .map(|&id| {
-                    let o = env.world.obj(id);
-                    (o.kind.name().to_string(), o.color.name().to_string())
-                })
+                .map(|(_, t, c)| (t.name().to_string(), c.name().to_string()))
                 .collect(),
         ),
     }
@@ -665,6 +724,65 @@ pub fn cells_to_rec(w: &MiniGrid) -> Vec<CellRec> {
 mod tests {
     use super::*;
 
+    /// Issue 10 item 12: the object carried at the start is rebuilt where a description matched it
+    /// (an empty cell of `init.grid_enc`), on the floor while the verifier is reset and then in the
+    /// agent's hands, as MiniGrid's PutNext with `start_carrying` leaves it. Two such cells are
+    /// refused naming `init.carrying`; a carried object that no description matched stays
+    /// untracked.
+    #[test]
+    fn carried_object_is_rebuilt_where_it_was_matched_putnext_carrying_item12() {
+        use crate::env::babyai::{record::record_episode, Level};
+        let level = Level::from_name("PutNextS5N2Carrying").unwrap();
+        let rec = record_episode(level, 3, false);
+        let InstrRec::Putnext { mv, .. } = &rec.instr else {
+            panic!("{:?}", rec.instr)
+        };
+        let env = rec.build().unwrap();
+        let id = env.world.carrying.expect("carrying");
+        assert_eq!(env.instr.descs[0].obj_set, vec![id]);
+        let at: Vec<[i32; 2]> = env.instr.descs[0]
+            .obj_poss
+            .iter()
+            .map(|p| [p.x, p.y])
+            .collect();
+        assert_eq!(Some(at.clone()), mv.matches);
+        let [x, y] = at[0];
+        assert_eq!(env.world.grid.get(Pos::new(x, y)), Cell::Empty);
+        assert!(env.reset_obs.is_some());
+
+        // A second empty cell paired with the same kind of object: which one held it?
+        let agent = Pos::new(rec.init.agent_pos[0], rec.init.agent_pos[1]);
+        let other = (0..rec.width)
+            .flat_map(|x| (0..rec.height).map(move |y| Pos::new(x, y)))
+            .find(|&p| {
+                rec.init.grid_enc[p.x as usize][p.y as usize] == [1, 0, 0]
+                    && p != agent
+                    && [p.x, p.y] != at[0]
+            })
+            .unwrap();
+        let mut two = rec.clone();
+        if let InstrRec::Putnext { mv, .. } = &mut two.instr {
+            mv.matches.as_mut().unwrap().push([other.x, other.y]);
+            let pair = mv.match_objs.as_ref().unwrap()[0].clone();
+            mv.match_objs.as_mut().unwrap().push(pair);
+        }
+        let e = two.build().unwrap_err();
+        assert!(
+            e.starts_with("init.carrying: the instr descriptions match two empty cells"),
+            "{e}"
+        );
+
+        // Without recorded matches nothing says where the object was: carried, tracked by none.
+        let mut plain = rec.clone();
+        if let InstrRec::Putnext { mv, .. } = &mut plain.instr {
+            mv.matches = None;
+        }
+        let env = plain.build().unwrap();
+        assert!(env.world.carrying.is_some());
+        assert!(env.instr.descs[0].obj_set.is_empty());
+        assert!(env.reset_obs.is_none());
+    }
+
     /// Issue 10 item 9: a `.jsonl.gz` whose first line decompresses past the line limit is
     /// refused at that line, having held at most the limit of it.
     #[test]
@@ -699,5 +817,99 @@ mod tests {
             ),
             "{e}"
         );
+    }
+    /// The records of a fixture, for the writer's tests.
+    fn fixture_records(name: &str) -> Vec<Record> {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/snapshots")
+            .join(name);
+        read_records(&p)
+            .unwrap()
+            .into_iter()
+            .map(|l| l.record)
+            .collect()
+    }
+
+    /// Issue 10 item 11: the snapshot writer makes its temporary file by the shared scheme
+    /// (`.NAME.tmp.PID.N`, `crate::tmpfile`), so what a killed writer leaves is recognised and
+    /// removed by `sweep_stale`; a failed write leaves nothing, and a written file reads back.
+    /// (A child process, this test binary again, writes in a loop until it is stopped with a
+    /// temporary file present and killed.)
+    #[test]
+    fn a_killed_snapshot_writer_leaves_a_sweepable_temp_file_item11() {
+        const CHILD: &str = "LCSD_ITEM11_SNAPSHOT_WRITER";
+        let records = fixture_records("BossLevel.compact.jsonl.gz");
+        if let Some(dest) = std::env::var_os(CHILD) {
+            let many: Vec<Record> = records
+                .iter()
+                .cycle()
+                .take(20 * records.len())
+                .cloned()
+                .collect();
+            loop {
+                write_records(Path::new(&dest), &many).unwrap();
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        // Written whole, plain and gzipped; no temporary file stays.
+        for name in ["a.jsonl", "a.jsonl.gz"] {
+            let p = dir.path().join(name);
+            write_records(&p, &records).unwrap();
+            let back: Vec<Record> = read_records(&p)
+                .unwrap()
+                .into_iter()
+                .map(|l| l.record)
+                .collect();
+            assert_eq!(back, records);
+        }
+        // A failed write (the rename onto a non-empty folder fails) leaves no temporary file;
+        // a missing folder is an error naming the path, with the OS error once.
+        let blocked = dir.path().join("blocked.jsonl");
+        std::fs::create_dir_all(blocked.join("inside")).unwrap();
+        let e = write_records(&blocked, &records).unwrap_err().to_string();
+        assert!(e.contains("blocked.jsonl: renaming into place"), "{e}");
+        let e = write_records(&dir.path().join("none/x.jsonl"), &records).unwrap_err();
+        let e = format!("{:#}", anyhow::Error::new(e));
+        assert!(
+            e.contains("none/.x.jsonl.tmp.") && e.matches("(os error").count() == 1,
+            "{e}"
+        );
+        let listing = |d: &Path| {
+            let mut v: Vec<String> = std::fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(
+            listing(dir.path()),
+            ["a.jsonl", "a.jsonl.gz", "blocked.jsonl"]
+        );
+        if !Path::new("/proc/self").exists() {
+            return;
+        }
+        // Killed mid-write.
+        let dest = dir.path().join("killed.jsonl.gz");
+        let test = format!(
+            "{}::a_killed_snapshot_writer_leaves_a_sweepable_temp_file_item11",
+            module_path!()
+        );
+        let test = test.strip_prefix("lcsd::").unwrap_or(&test);
+        let leftover = crate::tmpfile::kill_writer_mid_write(dir.path(), &dest, |cmd| {
+            cmd.args([test, "--exact", "--nocapture", "--test-threads=1"])
+                .env(CHILD, &dest);
+        });
+        let name = leftover.file_name().unwrap().to_str().unwrap();
+        assert!(name.starts_with(".killed.jsonl.gz.tmp."), "{name}");
+        assert_eq!(
+            crate::tmpfile::sweep_stale(dir.path()),
+            std::slice::from_ref(&leftover)
+        );
+        assert!(!leftover.exists());
+        // What the killed writer had renamed into place, if anything, is whole.
+        if dest.exists() {
+            read_records(&dest).unwrap();
+        }
     }
 }
