@@ -6,8 +6,7 @@
 //!     cargo bench --bench model
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use lcsd::model::bench::synthetic_batch;
-use lcsd::model::{Method, Model, ModelConfig, ModelRng, SamplerSpec, SkillTracker};
+use lcsd::model::{Batch, Method, Model, ModelConfig, ModelRng, SamplerSpec, SkillTracker};
 
 fn workloads() -> [(&'static str, ModelConfig); 2] {
     [
@@ -20,7 +19,7 @@ fn train_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("train_step_b256");
     g.sample_size(20);
     for (name, cfg) in workloads() {
-        let batch = synthetic_batch(&cfg, 256, 16, 0).expect("synthetic batch");
+        let batch = Batch::synthetic(&cfg, 256, 16, 0).expect("synthetic batch");
         let mut model = Model::init(&cfg, 0).expect("model");
         let mut opt = model.optimizer().expect("optimizer");
         let mut rng = ModelRng::new(1);

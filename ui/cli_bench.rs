@@ -57,7 +57,8 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
             threads,
             json: _,
         } => {
-            use lcsd::model::{bench, Method, ModelConfig};
+            use lcsd::bench::model as bench;
+            use lcsd::model::{Method, ModelConfig};
             let (label, cfg) = match workload.as_str() {
                 "default" => ("babyai-default", ModelConfig::babyai(Method::Lcsd)),
                 "ref" => ("reference", ModelConfig::reference_workload()),

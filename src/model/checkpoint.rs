@@ -6,8 +6,9 @@
 //! truncated, another format, another configuration, a missing or extra tensor, a wrong shape or
 //! dtype) and names the file and the tensor in the error.
 
-use super::policy::{Model, ModelConfig};
-use super::{ModelError, Result};
+use super::config::ModelConfig;
+use super::error::{ModelError, Result};
+use super::lcsd::Model;
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

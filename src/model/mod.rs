@@ -1,21 +1,45 @@
 //! The LCSD model on candle: skill encoder, codebook (VQ + reinitialisation), skill decoder,
-//! diffusion policy, the method presets, the fused optimizer and the codebook statistics.
+//! diffusion policy, the method presets, the fused CPU kernels, the optimizer and the codebook
+//! statistics.
 //!
-//! Read top to bottom: [`obs`] (state features) → [`skill_encoder`] → [`codebook`] →
-//! [`skill_decoder`] → [`diffusion`] → [`policy`] (the [`Model`], its loss and inference) →
-//! [`optim`] → [`mi`] → [`checkpoint`]. [`fused`] is a hand-fused CPU implementation of the same
-//! training step and inference (checked against the candle one in its tests), used where speed
-//! matters.
+//! Read top to bottom; each file uses only files listed before it, so no two files import each
+//! other (`tests/layout.rs` checks it on the source):
+//!
+//! 1. Building blocks: [`rng`], [`ops`] (Mish), [`linear`] (layers and MLPs), [`params`] (the
+//!    seeded parameter store), [`obs`] (state features), [`error`] ([`ModelError`]), [`optim`]
+//!    (the fused AdamW and its configuration), [`mi`] (codebook statistics).
+//! 2. The parts: [`skill_encoder`], [`codebook`] (VQ, reinitialisation, [`SkillId`]),
+//!    [`skill_decoder`], [`diffusion`] (noise schedule, denoiser, samplers).
+//! 3. What a model is and what it eats: [`method`] (the presets) → [`config`] ([`ModelConfig`],
+//!    validation, parameter and memory estimates) → [`batch`] ([`Batch`], [`NoiseDraw`]); what a
+//!    step returns: [`step`] ([`Losses`], [`StepReport`]) and [`act`] ([`SkillTracker`], [`Act`]).
+//! 4. [`fused`]: the same training step and inference hand-fused on raw f32 buffers (checked
+//!    against candle's autograd in its tests). It reads a model only through a
+//!    [`fused::ParamSnapshot`] (configuration, schedule, weights by checkpoint name).
+//! 5. [`lcsd`]: the [`Model`] (its parts, the loss `L = α L_skill + γ L_ddpm` on candle, the fused
+//!    training step, the codebook's bookkeeping), which builds that snapshot.
+//! 6. [`policy`]: the inference [`Policy`], taken from a model by [`Model::policy`].
+//! 7. [`checkpoint`]: saving and loading a model.
+//!
+//! This file only declares and re-exports: every type keeps its short path (`lcsd::model::Model`,
+//! `lcsd::model::Batch`, ...).
+//!
+//! Benchmarks of this module live in [`crate::bench::model`].
 //!
 //! Text embeddings come in as plain tensors (N, text_dim); this module does not know which
 //! encoder made them.
 
-pub mod bench;
+pub mod act;
+pub mod batch;
 pub mod checkpoint;
 pub mod codebook;
+pub mod config;
 pub mod diffusion;
+pub mod error;
 pub mod fused;
+pub mod lcsd;
 pub mod linear;
+pub mod method;
 pub mod mi;
 pub mod obs;
 pub mod ops;
@@ -25,78 +49,28 @@ pub mod policy;
 pub mod rng;
 pub mod skill_decoder;
 pub mod skill_encoder;
+pub mod step;
 
 #[cfg(test)]
 mod tests;
 
-pub use codebook::{Codebook, CodebookUpdate, ReinitConfig, ReinitEvent, ReinitMode};
+pub use act::{Act, SkillTracker};
+pub use batch::{Batch, NoiseDraw};
+pub use codebook::{Codebook, CodebookUpdate, ReinitConfig, ReinitEvent, ReinitMode, SkillId};
+pub use config::{MemoryEstimate, ModelConfig, ParamCount, ReconReduction, TextInput};
 pub use diffusion::{
     ActionSpec, BetaSchedule, DdimSampler, DdpmSampler, NoiseSchedule, SamplerSpec,
 };
+pub use error::{ModelError, Result};
+pub use lcsd::Model;
+pub use method::Method;
 pub use obs::{
     Minigrid151, Minigrid151Unit, MinigridOneHot, ObsError, ObsFeatures, ObsSpec, Observation,
     StateVector,
 };
 pub use optim::{FusedAdamW, OptimConfig};
 pub use params::ParamStore;
-pub use policy::{
-    Act, Batch, Losses, MemoryEstimate, Method, Model, ModelConfig, NoiseDraw, ParamCount, Policy,
-    ReconReduction, SkillId, SkillTracker, StepReport, TextInput,
-};
+pub use policy::Policy;
 pub use rng::ModelRng;
 pub use skill_decoder::{DecoderInput, PadMode};
-
-use std::path::PathBuf;
-
-/// Everything that can go wrong in the model layer.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum ModelError {
-    /// An impossible or inconsistent configuration value.
-    #[error("model config: `{field}`: {message}")]
-    Config { field: String, message: String },
-
-    /// A batch whose shapes or values do not fit the model.
-    #[error("batch: {0}")]
-    Batch(String),
-
-    /// An observation the feature map cannot encode.
-    #[error(transparent)]
-    Obs(#[from] ObsError),
-
-    /// A checkpoint that cannot be read, or belongs to another model.
-    #[error("checkpoint {}: {message}", .path.display())]
-    Checkpoint { path: PathBuf, message: String },
-
-    /// An operating-system error.
-    #[error("{}: I/O error while {action}: {source}", .path.display())]
-    Io {
-        path: PathBuf,
-        action: &'static str,
-        #[source]
-        source: std::io::Error,
-    },
-
-    /// A candle error (shape mismatches inside the model are bugs; please report them). Boxed:
-    /// candle's error type is large and this enum travels in every `Result`.
-    #[error("candle: {0}")]
-    Candle(Box<candle_core::Error>),
-}
-
-impl From<candle_core::Error> for ModelError {
-    fn from(e: candle_core::Error) -> Self {
-        ModelError::Candle(Box::new(e))
-    }
-}
-
-impl ModelError {
-    pub(crate) fn config(field: &str, message: impl Into<String>) -> Self {
-        ModelError::Config {
-            field: field.to_string(),
-            message: message.into(),
-        }
-    }
-}
-
-/// The model layer's result type.
-pub type Result<T, E = ModelError> = std::result::Result<T, E>;
+pub use step::{Losses, StepReport};

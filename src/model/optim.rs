@@ -14,7 +14,7 @@
 //! (encoder, codebook, decoder) at 1e-4 in one optimizer step. The state (step count and moments,
 //! by parameter name) round-trips through safetensors for `--resume`.
 
-use super::{ModelError, Result};
+use super::error::{ModelError, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, Device, InplaceOp1, Layout, Storage, Tensor, Var};
 

@@ -5,10 +5,12 @@ use super::codebook::{nearest_codes, Codebook, CodebookUpdate, ReinitConfig, Rei
 use super::diffusion::{ActionSpec, SamplerSpec};
 use super::obs::ObsSpec;
 use super::params::ParamStore;
-use super::policy::{Batch, Method, Model, ModelConfig, NoiseDraw, SkillTracker};
 use super::rng::ModelRng;
 use super::ModelError;
+use super::{Batch, Method, Model, ModelConfig, NoiseDraw, SkillTracker};
 use candle_core::{Device, Tensor, Var};
+
+mod layout;
 
 type R<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -639,8 +641,8 @@ fn bad_configs_and_batches_are_errors() -> R {
 #[test]
 fn reconstruction_reduction_matches_a_hand_computation() -> R {
     use super::fused::FusedTrainer;
-    use super::policy::ReconReduction;
     use super::skill_decoder::DecoderSlots;
+    use super::ReconReduction;
     for reduction in [ReconReduction::Sum, ReconReduction::Mean] {
         let mut cfg = tiny_config(Method::Lcsd);
         cfg.recon_reduction = reduction;
@@ -684,7 +686,7 @@ fn reconstruction_reduction_matches_a_hand_computation() -> R {
             "{reduction:?}: {} vs {want}",
             losses.recon
         );
-        let fused = FusedTrainer::new(1).grads(&model, &batch, &draw)?;
+        let fused = FusedTrainer::new(1).grads(&model.train_snapshot()?, &batch, &draw)?;
         assert!(
             (fused.recon as f64 - want).abs() < 1e-5 * want.max(1.0),
             "fused {reduction:?}: {} vs {want}",
@@ -698,7 +700,7 @@ fn reconstruction_reduction_matches_a_hand_computation() -> R {
 /// not name them, while new configurations get the paper's defaults.
 #[test]
 fn configurations_without_the_new_keys_keep_the_old_behaviour() -> R {
-    use super::policy::{ReconReduction, TextInput};
+    use super::{ReconReduction, TextInput};
     // A configuration as the first version stored it: none of the new keys.
     let mut v = serde_json::to_value(ModelConfig::default())?;
     let o = v.as_object_mut().unwrap();

@@ -1,7 +1,8 @@
-//! Timing harness for the model: ms per training step and per action, medians of repeated runs.
+//! Timing harness for the model (`lcsd bench train`): ms per training step and per action,
+//! medians of repeated runs, on synthetic batches ([`Batch::synthetic`]).
 //!
 //! [`run`] gives the figures `lcsd bench train --json` reports; the ignored tests below print
-//! them (`cargo test --release --lib model::bench -- --ignored --nocapture`). Thread counts:
+//! them (`cargo test --release --lib bench::model -- --ignored --nocapture`). Thread counts:
 //! candle's matmuls (the `*_candle_*` timings) read `RAYON_NUM_THREADS` on every call, so set it
 //! before running; the fused path takes its thread count as an argument.
 //!
@@ -10,38 +11,10 @@
 //! training step 15.9 ms at 2 threads with the default `gemm` build (PyTorch 16.8 ms), 11.2 ms
 //! with `gemm`'s `x86-v4` feature (1.5x); DDIM-10 action at batch 1: 0.8 ms (PyTorch 2.8 ms).
 
-use super::diffusion::SamplerSpec;
-use super::fused::FusedTrainer;
-use super::policy::{Batch, Model, ModelConfig, SkillTracker};
-use super::rng::ModelRng;
-use super::Result;
+use crate::model::{Batch, Model, ModelConfig, ModelRng, Result, SamplerSpec, SkillTracker};
 use candle_core::{Device, Tensor};
 use serde::Serialize;
 use std::time::Instant;
-
-/// A synthetic batch for `cfg`: `steps` steps in trajectories of `traj_len` (discrete actions).
-pub fn synthetic_batch(
-    cfg: &ModelConfig,
-    steps: usize,
-    traj_len: usize,
-    seed: u64,
-) -> Result<Batch> {
-    let mut rng = ModelRng::new(seed);
-    let (s, l, a) = (cfg.state_dim, cfg.text_dim, cfg.action.dim());
-    let obs: Vec<f32> = (0..steps * s).map(|_| rng.below(11) as f32).collect();
-    let mut offsets = vec![0];
-    while *offsets.last().unwrap() < steps {
-        let next = (offsets.last().unwrap() + traj_len.max(1)).min(steps);
-        offsets.push(next);
-    }
-    let n = offsets.len() - 1;
-    let text: Vec<f32> = (0..n * l).map(|_| rng.normal() as f32 * 0.05).collect();
-    let mut actions = vec![-1f32; steps * a];
-    for i in 0..steps {
-        actions[i * a + rng.below(a)] = 1.0;
-    }
-    Batch::new(s, obs, l, text, a, actions, offsets)
-}
 
 /// Median and all runs, in milliseconds.
 #[derive(Clone, Debug, Serialize)]
@@ -113,11 +86,11 @@ pub fn time_fused_train_step(
     let mut model = Model::init(cfg, 0)?;
     let mut opt = model.optimizer()?;
     let mut rng = ModelRng::new(1);
-    let trainer = FusedTrainer::new(threads);
+    model.set_threads(threads);
     let mut it = 0u64;
     time(2, repeats, inner, || {
         it += 1;
-        trainer.step(&mut model, &mut opt, batch, &mut rng, it, 0)?;
+        model.train_step(batch, &mut opt, &mut rng, it, 0)?;
         Ok(())
     })
 }
@@ -250,7 +223,7 @@ pub fn sampler_name(s: &SamplerSpec, diffusion_steps: usize) -> String {
 /// Times the fused training step (forward, backward, AdamW, codebook bookkeeping) and fused
 /// inference of `cfg` on synthetic data.
 pub fn run(workload: &str, cfg: &ModelConfig, opts: &ModelBenchConfig) -> Result<ModelBenchReport> {
-    let batch = synthetic_batch(cfg, opts.batch, opts.traj_len, 0)?;
+    let batch = Batch::synthetic(cfg, opts.batch, opts.traj_len, 0)?;
     let params = Model::init(cfg, 0)?.num_params();
     let mut train = Vec::new();
     for &threads in &opts.threads {
@@ -290,12 +263,65 @@ pub fn run(workload: &str, cfg: &ModelConfig, opts: &ModelBenchConfig) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::{ActionSpec, Method, ObsSpec};
+
+    /// Issue 11 item 6: `lcsd bench train` prints [`run`]'s report as JSON; moving the
+    /// harness to `bench::model` keeps its fields (and the figures are positive).
+    #[test]
+    fn the_bench_report_keeps_its_json_fields_item6() -> Result<()> {
+        let mut cfg = ModelConfig::babyai(Method::Lcsd);
+        cfg.obs = ObsSpec::State { dim: 6 };
+        cfg.state_dim = 6;
+        cfg.text_dim = 8;
+        cfg.action = ActionSpec::Discrete { n: 3 };
+        cfg.encoder_hidden = vec![8];
+        cfg.decoder_hidden = vec![8, 8];
+        cfg.recon_options = 2;
+        cfg.time_hidden = 8;
+        cfg.denoiser_widths = vec![8, 8];
+        cfg.diffusion_steps = 10;
+        let opts = ModelBenchConfig {
+            batch: 16,
+            traj_len: 4,
+            threads: vec![1],
+            act_batches: vec![1],
+            samplers: vec![SamplerSpec::Ddpm],
+            repeats: 1,
+        };
+        let report = run("tiny", &cfg, &opts)?;
+        let v = serde_json::to_value(&report).expect("serialisable");
+        let keys = |v: &serde_json::Value| -> Vec<String> {
+            let mut k: Vec<String> = v.as_object().expect("an object").keys().cloned().collect();
+            k.sort();
+            k
+        };
+        assert_eq!(keys(&v), ["act", "method", "params", "train", "workload"]);
+        assert_eq!(v["workload"], "tiny");
+        assert_eq!(v["method"], "lcsd");
+        assert_eq!(v["params"], Model::init(&cfg, 0)?.num_params());
+        assert_eq!(
+            keys(&v["train"][0]),
+            ["batch", "ms_per_step", "threads", "transitions_per_s"]
+        );
+        assert_eq!(
+            keys(&v["train"][0]["ms_per_step"]),
+            ["median_ms", "runs_ms"]
+        );
+        assert_eq!(
+            keys(&v["act"][0]),
+            ["batch", "ms_per_action", "sampler", "threads"]
+        );
+        assert_eq!(v["act"][0]["sampler"], "DDPM-10");
+        assert!(report.train[0].ms_per_step.median_ms > 0.0);
+        assert!(report.act[0].ms_per_action.median_ms > 0.0);
+        Ok(())
+    }
 
     #[test]
     #[ignore = "timing; run in release with --ignored --nocapture"]
     fn bench_reference_workload_candle() -> Result<()> {
         let cfg = ModelConfig::reference_workload();
-        let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+        let batch = Batch::synthetic(&cfg, 256, 16, 0)?;
         let t = time_candle_train_step(&cfg, &batch, 7, 3)?;
         println!(
             "candle train step, batch 256, RAYON_NUM_THREADS={:?}: {:.1} ms (runs {:?})",
@@ -328,7 +354,7 @@ mod tests {
             ("reference", ModelConfig::reference_workload()),
             ("babyai-lcsd", ModelConfig::default()),
         ] {
-            let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+            let batch = Batch::synthetic(&cfg, 256, 16, 0)?;
             for threads in [1, 2] {
                 let t = time_fused_train_step(&cfg, &batch, threads, 9, 5)?;
                 println!("{label}: fused train step, batch 256, {threads} thread(s): {:.2} ms (runs {:?})", t.median_ms, t.runs_ms.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>());
@@ -366,7 +392,7 @@ mod tests {
                 .unwrap_or(d)
         };
         let cfg = ModelConfig::reference_workload();
-        let batch = synthetic_batch(&cfg, 256, 16, 0)?;
+        let batch = Batch::synthetic(&cfg, 256, 16, 0)?;
         let t = time_fused_train_step(
             &cfg,
             &batch,

@@ -1,5 +1,5 @@
-//! Throughput benchmarks behind `lcsd bench` (the criterion benches in `benches/` use the same
-//! workloads). Each figure is the median over repeated timed runs; with several threads every
+//! Environment throughput behind `lcsd bench env` (the criterion benches in `benches/env.rs`
+//! use the same workloads). Each figure is the median over repeated timed runs; with several threads every
 //! thread runs the same workload on its own seeds and the rates are summed.
 
 use crate::data::demo_episode;

@@ -1,0 +1,271 @@
+//! The fused path against the candle one: losses and every gradient against candle's autograd
+//! for every preset, the whole training step, and inference.
+
+use super::infer::FusedPolicy;
+use super::trainer::split_trajectories;
+use super::trainer::FusedTrainer;
+use crate::model::codebook::{CodebookUpdate, ReinitMode};
+use crate::model::tests::{tiny_batch, tiny_config};
+use crate::model::{
+    Batch, Method, Model, ModelConfig, ModelError, ModelRng, NoiseDraw, SamplerSpec, SkillTracker,
+};
+use candle_core::Tensor;
+
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().fold(0f32, |m, x| m.max(x.abs()))
+}
+
+/// Fused losses and gradients equal candle autograd's for `cfg`.
+fn check(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
+    let model = Model::init(cfg, 21).unwrap();
+    let draw = NoiseDraw::draw(
+        &mut ModelRng::new(8),
+        batch.len(),
+        batch.dims().2,
+        cfg.diffusion_steps,
+    );
+    let reference = model.loss_with(batch, &draw).unwrap();
+    let grads = reference.total.backward().unwrap();
+    let fused = FusedTrainer::new(threads)
+        .grads(&model.train_snapshot().unwrap(), batch, &draw)
+        .unwrap();
+    let close = |a: f32, b: f32, what: &str| {
+        assert!(
+            (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+            "{label}: {what}: fused {a} vs candle {b}"
+        );
+    };
+    close(
+        fused.total,
+        reference.total.to_scalar::<f32>().unwrap(),
+        "total",
+    );
+    close(fused.ddpm, reference.ddpm, "ddpm");
+    close(fused.recon, reference.recon, "recon");
+    close(fused.commit, reference.commit, "commit");
+    close(fused.codebook, reference.codebook, "codebook");
+    assert_eq!(
+        fused.stats.indices, reference.stats.indices,
+        "{label}: codes"
+    );
+    assert_eq!(
+        fused.stats.step_indices, reference.stats.step_indices,
+        "{label}: step codes"
+    );
+    let trainable = model.trainable().unwrap();
+    assert_eq!(
+        fused.names,
+        trainable.iter().map(|t| t.0.clone()).collect::<Vec<_>>()
+    );
+    for (i, (name, var, _)) in trainable.iter().enumerate() {
+        let ours = fused.grad(i);
+        let theirs = match grads.get(var.as_tensor()) {
+            Some(g) => g.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            None => vec![0.0; ours.len()],
+        };
+        let scale = max_abs(&theirs).max(1e-6);
+        let diff = ours
+            .iter()
+            .zip(&theirs)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            diff <= 2e-4 * scale + 1e-8,
+            "{label}: gradient of {name}: max diff {diff}, scale {scale}"
+        );
+    }
+}
+
+#[test]
+fn fused_gradients_match_candle_autograd() {
+    for m in Method::ALL {
+        for threads in [1, 2] {
+            let cfg = tiny_config(m);
+            let batch = tiny_batch(&cfg, 4);
+            check(&cfg, &batch, threads, &format!("{m} x{threads}"));
+        }
+    }
+    // variants: EMA codebook, zero padding, conditioning only the first block, no skips
+    let mut cfg = tiny_config(Method::Lcsd);
+    cfg.codebook_update = CodebookUpdate::Ema {
+        decay: 0.9,
+        epsilon: 1e-5,
+    };
+    cfg.pad = crate::model::skill_decoder::PadMode::Zero;
+    cfg.condition_every_block = false;
+    check(&cfg, &tiny_batch(&cfg, 5), 2, "ema/zero-pad/first-block");
+    let mut cfg = tiny_config(Method::LcsdNoDecoder);
+    cfg.skips = false;
+    cfg.denoiser_widths = vec![8, 24];
+    check(&cfg, &tiny_batch(&cfg, 6), 2, "no skips");
+}
+
+#[test]
+fn fused_gradients_match_on_the_reference_workload() {
+    let cfg = ModelConfig::reference_workload();
+    let batch = Batch::synthetic(&cfg, 48, 12, 3).unwrap();
+    check(&cfg, &batch, 2, "reference workload");
+}
+
+#[test]
+fn fused_step_tracks_the_candle_step() {
+    let mut cfg = tiny_config(Method::Lcsd);
+    cfg.reinit.mode = ReinitMode::Lcsd;
+    let batch = tiny_batch(&cfg, 9);
+    let mut a = Model::init(&cfg, 2).unwrap();
+    let mut b = Model::init(&cfg, 2).unwrap();
+    let mut oa = a.optimizer().unwrap();
+    let mut ob = b.optimizer().unwrap();
+    let (mut ra, mut rb) = (ModelRng::new(5), ModelRng::new(5));
+    b.set_threads(2);
+    // reinit.every = 5: a reinitialisation check runs at iteration 5
+    for it in 1..=6 {
+        let x = a
+            .train_step_candle(&batch, &mut oa, &mut ra, it, 0)
+            .unwrap();
+        let y = b.train_step(&batch, &mut ob, &mut rb, it, 0).unwrap();
+        assert!(
+            (x.total - y.total).abs() < 1e-4 * (1.0 + x.total.abs()),
+            "{it}: {} vs {}",
+            x.total,
+            y.total
+        );
+        assert_eq!(x.codes_used, y.codes_used);
+        assert_eq!(x.reinit.len(), y.reinit.len(), "{it}");
+    }
+    for ((n, ta), (_, tb)) in a.named_tensors().iter().zip(b.named_tensors()) {
+        let va = ta.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let vb = tb.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let d = va
+            .iter()
+            .zip(&vb)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(d < 1e-4, "{n}: {d}");
+    }
+}
+
+#[test]
+fn fused_policy_matches_candle_policy() {
+    for m in [Method::Lcsd, Method::LangDiffusion, Method::DiffusionLisa] {
+        for every in [true, false] {
+            let mut cfg = tiny_config(m);
+            cfg.condition_every_block = every;
+            let model = Model::init(&cfg, 1).unwrap();
+            let policy = model.policy().unwrap();
+            assert!(!policy.tracks_gradients());
+            for (b, threads) in [(1, 1), (1, 2), (3, 1), (3, 2)] {
+                let policy = policy.clone().with_fused_threads(threads);
+                let mut r = ModelRng::new(4);
+                let obs: Vec<f32> = (0..b * cfg.state_dim).map(|_| r.normal() as f32).collect();
+                let text: Vec<f32> = (0..b * cfg.text_dim).map(|_| r.normal() as f32).collect();
+                let ot = Tensor::from_slice(&obs, (b, cfg.state_dim), &candle_core::Device::Cpu)
+                    .unwrap();
+                let tt = Tensor::from_slice(&text, (b, cfg.text_dim), &candle_core::Device::Cpu)
+                    .unwrap();
+                for sampler in [SamplerSpec::Ddpm, SamplerSpec::Ddim { steps: 5, eta: 0.0 }] {
+                    let mut t1 = vec![SkillTracker::new(); b];
+                    let mut t2 = vec![SkillTracker::new(); b];
+                    for _ in 0..4 {
+                        let x = policy
+                            .act(&ot, &tt, &mut t1, &sampler, &mut ModelRng::new(3))
+                            .unwrap();
+                        let y = policy
+                            .act_candle(&ot, &tt, &mut t2, &sampler, &mut ModelRng::new(3))
+                            .unwrap();
+                        assert_eq!(x.skills, y.skills);
+                        assert_eq!(t1, t2);
+                        for (p, q) in x.raw.iter().zip(&y.raw) {
+                            assert!((p - q).abs() < 1e-4, "{m} b={b} x{threads}: {p} vs {q}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn trajectory_split() {
+    assert_eq!(split_trajectories(&[0, 5, 10, 15, 20], 2), vec![0..2, 2..4]);
+    assert_eq!(split_trajectories(&[0, 18, 19, 20], 2), vec![0..1, 1..3]);
+    assert_eq!(split_trajectories(&[0, 20], 2), vec![0..1]);
+    assert_eq!(split_trajectories(&[0, 1, 2, 3], 3), vec![0..1, 1..2, 2..3]);
+}
+
+/// Issue 11 item 5: the kernels find every layer of every preset in the model's snapshot, by
+/// checkpoint name alone; a snapshot for inference lists nothing to train and the fused step
+/// refuses it.
+#[test]
+fn the_snapshot_names_every_layer_the_kernels_read_item5() {
+    for m in Method::ALL {
+        for every in [true, false] {
+            let mut cfg = tiny_config(m);
+            cfg.condition_every_block = every;
+            let model = Model::init(&cfg, 3).unwrap();
+            let snap = model.param_snapshot();
+            let enc = if m.uses_skills() {
+                cfg.encoder_hidden.len() + 1
+            } else {
+                0
+            };
+            assert_eq!(snap.layers("skill.encoder"), enc, "{m}");
+            let dec = if m.uses_decoder() { 3 } else { 0 };
+            assert_eq!(snap.layers("skill.decoder.mlp"), dec, "{m}");
+            assert_eq!(snap.layers("policy.time"), 2, "{m}");
+            let blocks: Vec<bool> = (0..cfg.denoiser_widths.len())
+                .map(|j| j == 0 || every)
+                .collect();
+            assert_eq!(snap.blocks().unwrap(), blocks, "{m} every={every}");
+            assert_eq!(
+                snap.tensor("skill.codebook.embeddings").is_some(),
+                m.uses_skills()
+            );
+            assert!(snap.trainable.is_empty());
+            let train = model.train_snapshot().unwrap();
+            let names: Vec<String> = model
+                .trainable()
+                .unwrap()
+                .into_iter()
+                .map(|t| t.0)
+                .collect();
+            assert_eq!(
+                train
+                    .trainable
+                    .iter()
+                    .map(|t| t.0.clone())
+                    .collect::<Vec<_>>(),
+                names
+            );
+            let batch = tiny_batch(&cfg, 4);
+            let draw = NoiseDraw::draw(
+                &mut ModelRng::new(1),
+                batch.len(),
+                batch.dims().2,
+                cfg.diffusion_steps,
+            );
+            let err = FusedTrainer::new(1)
+                .grads(&snap, &batch, &draw)
+                .unwrap_err();
+            assert!(
+                matches!(&err, ModelError::Config { field, .. } if field == "weights"),
+                "{err}"
+            );
+            assert!(FusedTrainer::new(1).grads(&train, &batch, &draw).is_ok());
+        }
+    }
+}
+
+/// A snapshot without the denoiser is refused with the missing tensor's name, not a panic.
+#[test]
+fn a_snapshot_without_the_denoiser_is_an_error_item5() {
+    let cfg = tiny_config(Method::Lcsd);
+    let model = Model::init(&cfg, 3).unwrap();
+    let mut snap = model.param_snapshot();
+    snap.tensors
+        .retain(|(n, _)| !n.starts_with("policy.denoiser.blocks."));
+    let err = FusedPolicy::new(&snap).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("policy.denoiser.blocks.0.hidden.weight"),
+        "{err}"
+    );
+}
