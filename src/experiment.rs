@@ -106,6 +106,29 @@ fn config_err(msg: impl Into<String>) -> ExperimentError {
     ExperimentError::Config(msg.into())
 }
 
+/// A configuration file (the protocol, its `train_file`), read whole through
+/// [`crate::limits::MAX_CONFIG_FILE_BYTES`].
+fn read_config(path: &Path) -> Result<String> {
+    crate::limits::read_to_string_bounded(
+        path,
+        crate::limits::MAX_CONFIG_FILE_BYTES,
+        "MAX_CONFIG_FILE_BYTES",
+    )
+    .map_err(|e| file_err(path, e))
+}
+
+/// A JSON file this module wrote to reuse later (`train_done.json`, `heldout.json`), read
+/// through [`crate::limits::MAX_JSON_FILE_BYTES`]: `None` when it is missing, unreadable or
+/// does not parse (it is then made again), an error when it is over the limit (something else
+/// stands there: a file lcsd never writes, a device).
+fn read_cached<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Option<T>> {
+    match crate::limits::read_json_file_bounded(path) {
+        Ok(t) => Ok(serde_json::from_str(&t).ok()),
+        Err(e) if e.kind() == std::io::ErrorKind::FileTooLarge => Err(file_err(path, e)),
+        Err(_) => Ok(None),
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The protocol
 
@@ -222,7 +245,7 @@ impl Protocol {
     /// Reads a protocol file and resolves it ([`Protocol::resolve`]); `train_file` is relative
     /// to the protocol's folder.
     pub fn load(path: &Path) -> Result<Plan> {
-        let text = std::fs::read_to_string(path).map_err(|e| file_err(path, e))?;
+        let text = read_config(path)?;
         let p = Protocol::from_toml(&text).map_err(|e| file_err(path, e))?;
         let base = path.parent().unwrap_or(Path::new("."));
         p.resolve(base, &path.display().to_string())
@@ -305,7 +328,7 @@ impl Protocol {
             }
             (Some(f), None) => {
                 let p = base_dir.join(f);
-                let text = std::fs::read_to_string(&p).map_err(|e| file_err(&p, e))?;
+                let text = read_config(&p)?;
                 TrainConfig::from_toml(&text).map_err(|e| file_err(&p, e))?
             }
             (None, Some(t)) => {
@@ -705,25 +728,45 @@ fn parse_line(line: &str) -> std::result::Result<Parsed, String> {
 /// Reads a results file. A missing file is an empty one. Blank lines are skipped. A last line
 /// without its newline that does not parse (an interrupted write) is left out with a warning;
 /// any other bad line is an error `FILE:LINE: problem`.
+///
+/// The file is read one line at a time, each at most [`crate::limits::MAX_LINE_BYTES`]; a
+/// longer line (a corrupt file, a device) is refused naming the file, the line and the limit.
 pub fn read_results(path: &Path) -> Result<Results> {
-    let bytes = match std::fs::read(path) {
-        Ok(b) => b,
+    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    let file = match std::fs::File::open(path) {
+        Ok(f) => f,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Results::default()),
         Err(e) => return Err(file_err(path, format!("reading: {e}"))),
     };
-    let text = String::from_utf8_lossy(&bytes);
-    let ends_cleanly = text.ends_with('\n');
-    let lines: Vec<&str> = text.lines().collect();
+    let mut reader = std::io::BufReader::new(file);
+    let mut buf = Vec::new();
     let mut out = Results::default();
-    for (k, line) in lines.iter().enumerate() {
-        let no = k + 1;
+    for no in 1.. {
+        let newline = match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES)
+            .map_err(|e| file_err(path, format!("reading: {e}")))?
+        {
+            LineRead::Eof => break,
+            LineRead::Line { newline } => newline,
+            LineRead::TooLong => {
+                let kind = LineErrorKind::TooLong {
+                    limit: MAX_LINE_BYTES,
+                    constant: "MAX_LINE_BYTES",
+                };
+                return Err(file_err(
+                    path,
+                    format!("line {no}: {kind}: not a results file, or a corrupt one"),
+                ));
+            }
+        };
+        let text = String::from_utf8_lossy(&buf);
+        let line = text.strip_suffix('\r').unwrap_or(&text);
         if line.trim().is_empty() {
             continue;
         }
         match parse_line(line) {
             Ok(Parsed::Row(r)) => out.rows.push(*r),
             Ok(Parsed::Legacy(r)) => out.legacy.push(*r),
-            Err(e) if no == lines.len() && !ends_cleanly => out.warnings.push(format!(
+            Err(e) if !newline => out.warnings.push(format!(
                 "{}:{no}: incomplete last line ignored (an interrupted write?): {e}; the next row appended removes it",
                 path.display()
             )),
@@ -750,22 +793,47 @@ pub fn append_row(path: &Path, row: &Row) -> Result<Vec<String>> {
         .truncate(false)
         .open(path)
         .map_err(|e| file_err(path, format!("opening: {e}")))?;
-    let mut bytes = Vec::new();
-    f.read_to_end(&mut bytes)
-        .map_err(|e| file_err(path, format!("reading: {e}")))?;
+    // Only the last line is read: its last byte, and when that is not a newline, at most
+    // MAX_LINE_BYTES before it.
+    let reading = |e: std::io::Error| file_err(path, format!("reading: {e}"));
+    let len = f.metadata().map_err(reading)?.len();
     let mut prefix = "";
-    if !bytes.is_empty() && bytes.last() != Some(&b'\n') {
-        let cut = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-        let tail = String::from_utf8_lossy(&bytes[cut..]);
+    let mut last = [0u8];
+    if len > 0 {
+        f.seek(std::io::SeekFrom::Start(len - 1)).map_err(reading)?;
+        f.read_exact(&mut last).map_err(reading)?;
+    }
+    if len > 0 && last[0] != b'\n' {
+        let limit = crate::limits::MAX_LINE_BYTES as u64;
+        let start = len.saturating_sub(limit + 1);
+        let mut tail = Vec::with_capacity((len - start) as usize);
+        f.seek(std::io::SeekFrom::Start(start)).map_err(reading)?;
+        (&mut f)
+            .take(len - start)
+            .read_to_end(&mut tail)
+            .map_err(reading)?;
+        let cut = match tail.iter().rposition(|&b| b == b'\n') {
+            Some(i) => start + i as u64 + 1,
+            None if start == 0 => 0,
+            None => {
+                return Err(file_err(
+                    path,
+                    format!(
+                        "the last line is longer than {limit} bytes (MAX_LINE_BYTES in lcsd::limits): not a results file, or a corrupt one"
+                    ),
+                ))
+            }
+        };
+        let tail = String::from_utf8_lossy(&tail[(cut - start) as usize..]);
         if parse_line(tail.trim()).is_ok() {
             prefix = "\n";
         } else {
-            f.set_len(cut as u64)
+            f.set_len(cut)
                 .map_err(|e| file_err(path, format!("cutting a partial last line: {e}")))?;
             warnings.push(format!(
                 "{}: removed an incomplete last line of {} bytes (an interrupted write)",
                 path.display(),
-                bytes.len() - cut
+                len - cut
             ));
         }
     }
@@ -1186,16 +1254,35 @@ pub struct MetricsDigest {
     pub mean_run_length: Option<f64>,
 }
 
-/// Reads `metrics.jsonl` (missing: all empty; unreadable lines are skipped).
-pub fn metrics_digest(path: &Path) -> MetricsDigest {
+/// Reads `metrics.jsonl` (missing: all empty; unreadable lines are skipped), one line at a
+/// time; a line longer than [`crate::limits::MAX_LINE_BYTES`] is an error naming the file, the
+/// line and the limit.
+pub fn metrics_digest(path: &Path) -> Result<MetricsDigest> {
+    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
     let mut d = MetricsDigest::default();
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return d;
+    let Ok(file) = std::fs::File::open(path) else {
+        return Ok(d);
     };
+    let mut reader = std::io::BufReader::new(file);
+    let mut buf = Vec::new();
     let (mut last_elapsed, mut last_iter) = (None::<f64>, 0u64);
     let (mut sum_t, mut n_t) = (0f64, 0usize);
-    for line in text.lines() {
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+    for no in 1.. {
+        match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES) {
+            Ok(LineRead::Line { .. }) => {}
+            Ok(LineRead::Eof) | Err(_) => break,
+            Ok(LineRead::TooLong) => {
+                let kind = LineErrorKind::TooLong {
+                    limit: MAX_LINE_BYTES,
+                    constant: "MAX_LINE_BYTES",
+                };
+                return Err(file_err(
+                    path,
+                    format!("line {no}: {kind}: not a metrics log, or a corrupt one"),
+                ));
+            }
+        }
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(&buf) else {
             continue;
         };
         let it = v.get("iteration").and_then(|x| x.as_u64()).unwrap_or(0);
@@ -1229,7 +1316,7 @@ pub fn metrics_digest(path: &Path) -> MetricsDigest {
         d.sessions += 1;
     }
     d.mean_transitions = (n_t > 0).then(|| sum_t / n_t as f64);
-    d
+    Ok(d)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -1320,9 +1407,7 @@ fn run_cell(
 
     // Train, resume, or reuse a finished training.
     let done_path = run_dir.join(TRAIN_DONE);
-    let done: Option<TrainDone> = std::fs::read_to_string(&done_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+    let done: Option<TrainDone> = read_cached(&done_path)?;
     let done = match done {
         Some(d) => d,
         None => {
@@ -1335,7 +1420,7 @@ fn run_cell(
                 .map(|(_, m)| m.iteration)
                 .ok();
             let metrics = run_dir.join("metrics.jsonl");
-            let before = metrics_digest(&metrics);
+            let before = metrics_digest(&metrics)?;
             on_event(stage(match resume_at {
                 Some(i) => format!("training (resuming at iteration {i})"),
                 None => "training".into(),
@@ -1357,7 +1442,7 @@ fn run_cell(
                     }
                 },
             )?;
-            let after = metrics_digest(&metrics);
+            let after = metrics_digest(&metrics)?;
             let (transitions, estimated) = match after.transitions_total {
                 Some(t) => (t, false),
                 None => (
@@ -1454,9 +1539,7 @@ fn run_cell(
         Some(h) => {
             let path = run_dir.join("heldout.json");
             let iteration = done.figures.iterations;
-            let cached = std::fs::read_to_string(&path)
-                .ok()
-                .and_then(|t| serde_json::from_str::<eval::DatasetReport>(&t).ok())
+            let cached = read_cached::<eval::DatasetReport>(&path)?
                 .filter(|r| r.train_iteration == iteration);
             let r = match cached {
                 Some(r) => r,
@@ -1985,8 +2068,12 @@ pub fn replace_between_markers(text: &str, block: &str) -> std::result::Result<S
 /// Replaces the table block of the file at `path` ([`replace_between_markers`]), writing a
 /// temporary file and renaming it into place.
 pub fn update_readme(path: &Path, block: &str) -> Result<()> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| file_err(path, format!("reading: {e}")))?;
+    let text = crate::limits::read_to_string_bounded(
+        path,
+        crate::limits::MAX_README_BYTES,
+        "MAX_README_BYTES",
+    )
+    .map_err(|e| file_err(path, format!("reading: {e}")))?;
     let new = replace_between_markers(&text, block).map_err(|e| file_err(path, e))?;
     write_atomic(path, new.as_bytes())
 }
@@ -2650,16 +2737,96 @@ log_every = 10
             ),
         )
         .unwrap();
-        let d = metrics_digest(&f);
+        let d = metrics_digest(&f).unwrap();
         assert_eq!(d.sessions, 2);
         assert!((d.seconds - 9.0).abs() < 1e-12);
         assert_eq!(d.mean_transitions, Some(250.0));
         assert_eq!(d.transitions_total, None);
         assert_eq!(d.mean_run_length, Some(3.5));
         assert_eq!(
-            metrics_digest(&dir.path().join("none")),
+            metrics_digest(&dir.path().join("none")).unwrap(),
             MetricsDigest::default()
         );
+    }
+
+    /// Issue 10 item 9: the experiment's files are read through bounds. `results.jsonl` and a
+    /// run's `metrics.jsonl` one line at a time (a line over `MAX_LINE_BYTES` or a symlink to
+    /// `/dev/zero` refused quickly, naming the file, the line and the constant); appending
+    /// reads only the last line; the protocol, cached JSON and the README are read whole
+    /// through their limits.
+    #[test]
+    fn experiment_files_are_read_through_bounds_item9() {
+        use crate::limits::MAX_LINE_BYTES;
+        let quick = |f: &dyn Fn() -> String| {
+            let t0 = std::time::Instant::now();
+            let e = f();
+            assert!(t0.elapsed().as_secs() < 10, "{:?}: {e}", t0.elapsed());
+            e
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let zero = dir.path().join("zero");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let e = quick(&|| read_results(&zero).unwrap_err().to_string());
+        assert!(
+            e.contains(
+                "zero: line 1: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"
+            ),
+            "{e}"
+        );
+        let e = quick(&|| metrics_digest(&zero).unwrap_err().to_string());
+        assert!(e.contains("zero: line 1: line longer than"), "{e}");
+        let e = quick(&|| Protocol::load(&zero).err().unwrap().to_string());
+        assert!(
+            e.contains("zero") && e.contains("MAX_CONFIG_FILE_BYTES"),
+            "{e}"
+        );
+        let e = quick(&|| update_readme(&zero, "x").unwrap_err().to_string());
+        assert!(e.contains("zero") && e.contains("MAX_README_BYTES"), "{e}");
+        let e = quick(&|| read_cached::<TrainDone>(&zero).unwrap_err().to_string());
+        assert!(e.contains("MAX_JSON_FILE_BYTES"), "{e}");
+        assert!(read_cached::<TrainDone>(&dir.path().join("none"))
+            .unwrap()
+            .is_none());
+
+        // A results file whose second line is over the limit.
+        let p = plan(PROTO);
+        let a = row(&p, "GoToSeq", "lcsd", 0, 1, 1);
+        let f = dir.path().join("results.jsonl");
+        append_row(&f, &a).unwrap();
+        let good = std::fs::read(&f).unwrap();
+        let mut bytes = good.clone();
+        bytes.extend(std::iter::repeat_n(b' ', MAX_LINE_BYTES + 1));
+        bytes.push(b'\n');
+        std::fs::write(&f, &bytes).unwrap();
+        let e = read_results(&f).unwrap_err().to_string();
+        assert!(
+            e.contains("results.jsonl: line 2: line longer than") && e.contains("MAX_LINE_BYTES"),
+            "{e}"
+        );
+        // Appending after a last line over the limit without its newline is refused, and
+        // the file is left alone; one within the limit is cut off as before.
+        bytes.pop();
+        std::fs::write(&f, &bytes).unwrap();
+        let e = append_row(&f, &a).unwrap_err().to_string();
+        assert!(
+            e.contains("the last line is longer than 16777216 bytes"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&f).unwrap(), bytes);
+        let mut torn = good.clone();
+        torn.extend(std::iter::repeat_n(b'x', MAX_LINE_BYTES));
+        std::fs::write(&f, &torn).unwrap();
+        let w = append_row(&f, &a).unwrap();
+        assert!(
+            w[0].contains(&format!("incomplete last line of {MAX_LINE_BYTES} bytes")),
+            "{w:?}"
+        );
+        assert_eq!(read_results(&f).unwrap().rows, vec![a.clone(), a.clone()]);
+        // A torn first line (no newline in the file at all).
+        std::fs::write(&f, "{\"form").unwrap();
+        let w = append_row(&f, &a).unwrap();
+        assert!(w[0].contains("incomplete last line of 6 bytes"), "{w:?}");
+        assert_eq!(read_results(&f).unwrap().rows, vec![a]);
     }
 
     #[test]

@@ -74,16 +74,21 @@ pub const MAX_EPISODES: u64 = 10_000_000;
 /// evaluation, its own buffers; threads beyond the cores only add memory and contention.
 pub const MAX_THREADS_FLOOR: usize = 256;
 
-/// Longest line of a JSON Lines file (snapshot records, `.jsonl` and `.jsonl.gz`). The largest
-/// real record, a detailed BossLevel snapshot in `tests/fixtures/snapshots`, is 235 KB; a
-/// detailed record of a level's longest episode stays below 2 MB. 16 MiB is a wide margin, and
-/// the most one record may hold in memory before it is refused.
+/// Longest line of a JSON Lines file: snapshot records (`.jsonl` and `.jsonl.gz`), an
+/// evaluation's `episodes.jsonl`, a run's `metrics.jsonl` and an experiment's `results.jsonl`.
+/// These files are read one line at a time, so their length is not bounded (a metrics log of a
+/// million iterations is some 500 MB), only each line's. The largest real record, a detailed
+/// BossLevel snapshot in `tests/fixtures/snapshots`, is 235 KB; a detailed record of a level's
+/// longest episode stays below 2 MB; an episode record (actions and skills of one episode), a
+/// metrics line or a results row is a few KB. 16 MiB is a wide margin, and the most one line may
+/// hold in memory before it is refused.
 pub const MAX_LINE_BYTES: usize = 16 << 20;
 
 /// Largest JSON file read whole: `manifest.json`, `checkpoint.json`, an evaluation's
-/// `summary.json`, report input (`--json`, `--summary`). The real files are a few KB
-/// (`sample_data/gotoseq-100/manifest.json`: 1.8 KB, `checkpoint.json`: 3.2 KB); a summary of
-/// the largest codebook ([`MAX_NUM_CODES`] rows of word counts) stays below 64 MiB.
+/// `summary.json`, report input (`--json`, `--summary`), an experiment's cached
+/// `train_done.json` and `heldout.json`, a first-session `experiment.json`. The real files are
+/// a few KB (`sample_data/gotoseq-100/manifest.json`: 1.8 KB, `checkpoint.json`: 3.2 KB); a
+/// summary of the largest codebook ([`MAX_NUM_CODES`] rows of word counts) stays below 64 MiB.
 pub const MAX_JSON_FILE_BYTES: u64 = 64 << 20;
 
 /// Largest safetensors header (the JSON table of tensors at the start of `data.safetensors`,
@@ -97,9 +102,21 @@ pub const MAX_SAFETENSORS_HEADER_BYTES: u64 = 1 << 20;
 /// plus the header.
 pub const MAX_WEIGHT_FILE_BYTES: u64 = 2 * 4 * MAX_PARAMS + MAX_SAFETENSORS_HEADER_BYTES;
 
-/// Largest configuration file (`lcsd train --config`, TOML). A complete configuration prints to
-/// about 3 KB.
+/// Largest configuration file: `lcsd train --config` (TOML), an experiment protocol
+/// (`docs/experiment/protocol.toml`) and the `train_file` it names, an `eval --rephrase` file. A complete training configuration prints to
+/// about 3 KB, the protocol is 4 KB, `sample_data/rephrase-babyai.txt` under 1 KB.
 pub const MAX_CONFIG_FILE_BYTES: u64 = 4 << 20;
+
+/// Largest README that `lcsd experiment table --readme` rewrites between its marker lines (read
+/// whole, written back whole). This repository's README is about 60 KB.
+pub const MAX_README_BYTES: u64 = 16 << 20;
+
+/// Largest on-disk embedding cache (`~/.cache/lcsd/embeddings/*.safetensors`, read whole when
+/// an encoder starts; [`crate::text::EmbeddingCache`]): the f32 vectors of every text seen plus
+/// the texts. 10,000 GoToSeq episodes have 5,130 distinct instructions, 15 MB at dimension 768;
+/// 2 GiB holds some 500,000 texts at dimension 1024. A larger file is ignored with a warning (the
+/// cache is rebuilt), and a cache that would grow past it is not written.
+pub const MAX_EMBEDDING_CACHE_BYTES: u64 = 2 << 30;
 
 /// Longest line of an explorer script (`lcsd explore --script FILE`, `-` for standard input). A
 /// command holds at most a path or an instruction: 64 KiB is sixteen times Linux's PATH_MAX.

@@ -222,6 +222,56 @@ pub fn check_writable_file(path: &Path) -> Result<(), FsError> {
     Ok(())
 }
 
+/// For the writers' tests (issue 10 item 11): runs the child process that `configure` sets up
+/// (this test binary again, told to write `dest` in a loop), stops it (SIGSTOP) until it is
+/// caught with one of its temporary files in `dir`, kills it (SIGKILL), and returns that
+/// temporary file, left behind as a kill leaves it.
+#[cfg(all(test, unix))]
+pub(crate) fn kill_writer_mid_write(
+    dir: &Path,
+    dest: &Path,
+    configure: impl FnOnce(&mut std::process::Command),
+) -> PathBuf {
+    let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+    cmd.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    configure(&mut cmd);
+    let mut child = cmd.spawn().unwrap();
+    let pid = child.id() as libc::pid_t;
+    let prefix = format!(".{}{MARK}", dest.file_name().unwrap().to_string_lossy());
+    let t0 = std::time::Instant::now();
+    let found = loop {
+        assert!(
+            t0.elapsed().as_secs() < 120,
+            "the child writer never showed a temporary file"
+        );
+        let mut status = 0;
+        // SAFETY: signalling and waiting for our own child, not yet reaped.
+        unsafe {
+            libc::kill(pid, libc::SIGSTOP);
+            libc::waitpid(pid, &mut status, libc::WUNTRACED);
+        }
+        assert!(
+            libc::WIFSTOPPED(status),
+            "the child writer ended (wait status {status})"
+        );
+        let tmp = std::fs::read_dir(dir).unwrap().flatten().find_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            (name.starts_with(&prefix) && temp_owner(&name) == Some(child.id())).then(|| e.path())
+        });
+        if let Some(t) = tmp {
+            break t;
+        }
+        // SAFETY: as above.
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    };
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(found.exists(), "{}", found.display());
+    found
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,28 +1,13 @@
 //! The `lcsd` binary as a user runs it: replay, snapshot, gen, data info, and bad input.
 
+mod common;
+
+use common::{lcsd, lcsd_command, limit_file_size, rehash_weights, root, text, KillOnDrop};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn lcsd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcsd"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lcsd")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use std::process::Output;
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/snapshots")
-        .join(name)
+    root().join("tests/fixtures/snapshots").join(name)
 }
 
 #[test]
@@ -225,35 +210,16 @@ fn gen_is_deterministic_across_thread_counts_and_info_summarises() {
 /// a full disk would; once as an error, once as a kill by SIGXFSZ) leaves the old dataset whole.
 #[test]
 fn failed_gen_overwrite_keeps_the_old_dataset_item4() {
-    use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
     let gen = |episodes: &str, limit: Option<(u64, bool)>| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+        let mut c = lcsd_command();
         c.args(["gen", "--level", "GoToLocal", "--episodes", episodes])
             .args(["--threads", "1", "--overwrite", "--out"])
             .arg(&ds)
             .current_dir(dir.path());
         if let Some((bytes, kill)) = limit {
-            // SAFETY: only async-signal-safe calls between fork and exec.
-            unsafe {
-                c.pre_exec(move || {
-                    let none = libc::rlimit {
-                        rlim_cur: 0,
-                        rlim_max: 0,
-                    };
-                    let lim = libc::rlimit {
-                        rlim_cur: bytes,
-                        rlim_max: bytes,
-                    };
-                    libc::setrlimit(libc::RLIMIT_CORE, &none);
-                    libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
-                    if !kill {
-                        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
-                    }
-                    Ok(())
-                });
-            }
+            limit_file_size(&mut c, bytes, kill);
         }
         c.output().expect("run lcsd")
     };
@@ -335,7 +301,7 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
         let stdio = || unsafe {
             std::process::Stdio::from_raw_fd(libc::fcntl(slave, libc::F_DUPFD_CLOEXEC, 0))
         };
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+        let mut cmd = lcsd_command();
         cmd.current_dir(dir.path())
             .env("TERM", "xterm")
             .stdin(stdio())
@@ -350,15 +316,8 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
                 Ok(())
             });
         }
-        /// Kills the UI if the test fails before it exits.
-        struct Reap(std::process::Child);
-        impl Drop for Reap {
-            fn drop(&mut self) {
-                let _ = self.0.kill();
-                let _ = self.0.wait();
-            }
-        }
-        let mut child = Reap(cmd.spawn().unwrap());
+        // Kills the UI if the test fails before it exits.
+        let mut child = KillOnDrop(cmd.spawn().unwrap());
         drop(cmd); // closes the parent's copies of the slave
         let screen = Arc::new(Mutex::new(Vec::<u8>::new()));
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -452,7 +411,7 @@ fn tui_restores_the_terminal_on_sigterm_and_sighup_item10() {
 #[test]
 fn check_refuses_corrupt_weights_item6() {
     let dir = tempfile::tempdir().unwrap();
-    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
+    let sample = root().join("sample_data/ckpt-gotoseq");
     let ck = dir.path().join("ck");
     std::fs::create_dir(&ck).unwrap();
     for f in ["checkpoint.json", "model.safetensors"] {
@@ -464,12 +423,10 @@ fn check_refuses_corrupt_weights_item6() {
     let check = || lcsd(&["check", "--checkpoint", ck_s, "--episodes", "1"]);
 
     // Record the weights' hash, as a checkpoint written now does: the intact copy passes.
+    rehash_weights(&ck);
     let meta_path = ck.join("checkpoint.json");
     let mut meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
-    meta["weights"] =
-        serde_json::json!([lcsd::train::WeightFile::of(&ck, "model.safetensors").unwrap()]);
-    std::fs::write(&meta_path, serde_json::to_vec_pretty(&meta).unwrap()).unwrap();
     let o = check();
     assert!(o.status.success(), "{}", text(&o));
 
@@ -512,28 +469,9 @@ fn check_refuses_corrupt_weights_item6() {
 /// `lcsd ARGS` in `cwd` with the file size limit set to `bytes`, as a full disk would stop a
 /// write: SIGXFSZ ignored (the write fails, an error) or not (the process is killed).
 fn lcsd_limited(cwd: &Path, args: &[&str], bytes: u64, kill: bool) -> Output {
-    use std::os::unix::process::CommandExt;
-    let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
+    let mut c = lcsd_command();
     c.args(args).current_dir(cwd);
-    // SAFETY: only async-signal-safe calls between fork and exec.
-    unsafe {
-        c.pre_exec(move || {
-            let none = libc::rlimit {
-                rlim_cur: 0,
-                rlim_max: 0,
-            };
-            let lim = libc::rlimit {
-                rlim_cur: bytes,
-                rlim_max: bytes,
-            };
-            libc::setrlimit(libc::RLIMIT_CORE, &none);
-            libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
-            if !kill {
-                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
-            }
-            Ok(())
-        });
-    }
+    limit_file_size(&mut c, bytes, kill);
     c.output().expect("run lcsd")
 }
 
@@ -583,7 +521,7 @@ fn killed_gen_leftovers_are_removed_by_the_next_gen_item11() {
     lcsd_limited(dir.path(), &with("200"), 16_000, true);
     let stale = names(&ds);
     assert_eq!(stale.len(), 1, "{stale:?}");
-    let o = Command::new(env!("CARGO_BIN_EXE_lcsd"))
+    let o = lcsd_command()
         .args(with("5"))
         .current_dir(dir.path())
         .output()
@@ -603,7 +541,7 @@ fn killed_gen_leftovers_are_removed_by_the_next_gen_item11() {
 #[test]
 fn failed_checkpoint_save_leaves_no_partial_ckpt_new_item11() {
     let dir = tempfile::tempdir().unwrap();
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let data = root().join("sample_data/gotoseq-100");
     let data_s = data.to_str().unwrap();
     // The weights (megabytes) cannot be written; config.toml and the log can.
     let args = [

@@ -5,41 +5,16 @@
 
 use lcsd::eval::{evaluate, read_episodes, EvalError, EvalOptions};
 use lcsd::model::{Method, Model, ModelConfig};
+mod common;
+
+use common::{lcsd, p, rehash_weights, root, text};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn lcsd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcsd"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lcsd")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 fn sample() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100")
+    root().join("sample_data/gotoseq-100")
 }
 
 /// A checkpoint of `method` after a few iterations on the sample, in `dir/run`.
-/// Records the current `model.safetensors` of checkpoint folder `ckpt` in its checkpoint.json,
-/// as training would have: a test that swaps in other weights reaches the check after the hash.
-fn rehash_weights(ckpt: &Path) {
-    let path = ckpt.join("checkpoint.json");
-    let mut m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    m["weights"] =
-        serde_json::json!([lcsd::train::WeightFile::of(ckpt, "model.safetensors").unwrap()]);
-    std::fs::write(&path, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
-}
-
 fn tiny_run(dir: &Path, method: &str) -> PathBuf {
     let run = dir.join("run");
     let o = lcsd(&[
@@ -55,10 +30,6 @@ fn tiny_run(dir: &Path, method: &str) -> PathBuf {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     run
-}
-
-fn p(x: &Path) -> &str {
-    x.to_str().unwrap()
 }
 
 fn eval_json(args: &[&str]) -> serde_json::Value {

@@ -3,33 +3,16 @@
 //! finished cells skipped, `--only` and `--dry-run`, a changed protocol hash, the table and the
 //! README block, and a torn last line in the results file.
 
+mod common;
+
+use common::{lcsd, p, text};
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn lcsd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lcsd"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run lcsd")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use std::process::Output;
 
 fn ok(args: &[&str]) -> Output {
     let o = lcsd(args);
     assert!(o.status.success(), "{args:?}\n{}", text(&o));
     o
-}
-
-fn p(x: &Path) -> &str {
-    x.to_str().unwrap()
 }
 
 const PROTOCOL: &str = r#"

@@ -2,20 +2,13 @@
 //! the key and the limit (exit 1 or 2, never an allocation abort), and no input is read without
 //! bound.
 
+mod common;
+
+use common::{lcsd_command, root};
 use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn cmd(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
-    c.args(args).current_dir(root());
-    c
-}
 
 /// The exit status, the output and the peak resident memory (KiB) of `child`, killed after
 /// `limit` (then the test fails).
@@ -62,7 +55,8 @@ fn finish(mut child: Child, limit: Duration) -> (Option<i32>, String, u64) {
 }
 
 fn run_bounded(args: &[&str], limit: Duration) -> (Option<i32>, String, u64) {
-    let child = cmd(args)
+    let child = lcsd_command()
+        .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -400,7 +394,8 @@ fn json_files_that_never_end_are_refused_quickly_item9() {
 
 #[test]
 fn a_script_on_stdin_runs_each_line_as_it_arrives_item9() {
-    let mut child = cmd(&["explore", "--script", "-"])
+    let mut child = lcsd_command()
+        .args(["explore", "--script", "-"])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -430,7 +425,8 @@ fn a_script_on_stdin_runs_each_line_as_it_arrives_item9() {
     reader.join().unwrap();
 
     // A line that never ends is refused at its limit, naming the line.
-    let mut child = cmd(&["explore", "--script", "-"])
+    let mut child = lcsd_command()
+        .args(["explore", "--script", "-"])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -2,6 +2,9 @@
 //! size it announces, bad input is an error (never a panic), and `run_curves` reads a
 //! hand-written metrics log.
 
+mod common;
+
+use common::lcsd;
 use lcsd::report::input::{read_counts_json, read_matrix_json};
 use lcsd::report::{
     codebook_dimensions, codebook_png, codebook_png_bytes, curves_dimensions, curves_png,
@@ -359,13 +362,6 @@ fn json_inputs() {
 
 // ---------------------------------------------------------------------------------------------
 // `lcsd report` on the command line
-
-fn lcsd(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_lcsd"))
-        .args(args)
-        .output()
-        .expect("running lcsd")
-}
 
 fn episode_line(index: usize, instruction: &str, skills: &[u32]) -> String {
     serde_json::json!({

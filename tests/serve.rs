@@ -2,27 +2,16 @@
 //! web build is missing, and (issue 10 item 7) bounded memory for clients that never read,
 //! streamed files, HEAD without reading, request limits and their statuses.
 
+mod common;
+
+// The server, killed when the test ends, passing or not.
+use common::KillOnDrop as Server;
+use common::{lcsd_command, root};
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+use std::net::{Shutdown, TcpStream};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn lcsd() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-/// Kills the server when the test ends, passing or not.
-struct Server(Child);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// `(status line, body)` of a GET of `path` (sent as is).
 fn get(port: u16, path: &str) -> (String, Vec<u8>) {
@@ -59,6 +48,11 @@ fn send(port: u16, raw: &[u8]) -> Answer {
     s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
     // A refused request may be answered and closed before all of it is written.
     let _ = s.write_all(raw);
+    read_answer(&mut s)
+}
+
+/// Reads from `s` until the server closes, and splits what came into head and body.
+fn read_answer(s: &mut TcpStream) -> Answer {
     let mut all = Vec::new();
     let mut buf = [0u8; 64 * 1024];
     loop {
@@ -81,9 +75,20 @@ fn send(port: u16, raw: &[u8]) -> Answer {
     }
 }
 
+/// Sends `raw`, then shuts down the write side of the socket (as `nc -N`, or `curl` with some
+/// options, do once the request is sent), and reads the answer until the server closes. Fails
+/// the test if no close comes within 20 s.
+fn send_half_closed(port: u16, raw: &[u8]) -> Answer {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    s.write_all(raw).unwrap();
+    s.shutdown(Shutdown::Write).unwrap();
+    read_answer(&mut s)
+}
+
 /// Starts `lcsd serve --port 0` in `dir` with `args`; returns the server and its port.
 fn serve_in(dir: &Path, args: &[&str]) -> (Server, u16) {
-    let mut child = lcsd()
+    let mut child = lcsd_command()
         .current_dir(dir)
         .args(["serve", "--port", "0"])
         .args(args)
@@ -138,21 +143,14 @@ fn serves_the_web_build_and_the_sample_data_only() {
     std::fs::write(web.path().join("index.html"), "<html>lcsd</html>").unwrap();
     std::fs::write(web.path().join("lcsd_web_bg.wasm"), b"\0asm").unwrap();
     let web_dir = web.path().to_str().unwrap();
-    let (_server, port) = serve_in(
-        Path::new(env!("CARGO_MANIFEST_DIR")),
-        &["--web-dir", web_dir],
-    );
+    let (_server, port) = serve_in(root(), &["--web-dir", web_dir]);
 
     let (status, body) = get(port, "/");
     assert_eq!(status, "HTTP/1.1 200 OK");
     assert_eq!(body, b"<html>lcsd</html>");
     let (status, body) = get(port, "/sample_data/gotoseq-100/manifest.json");
     assert_eq!(status, "HTTP/1.1 200 OK");
-    let want = std::fs::read(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/sample_data/gotoseq-100/manifest.json"
-    ))
-    .unwrap();
+    let want = std::fs::read(root().join("sample_data/gotoseq-100/manifest.json")).unwrap();
     assert_eq!(body, want);
     for bad in [
         "/../Cargo.toml",
@@ -168,7 +166,7 @@ fn serves_the_web_build_and_the_sample_data_only() {
 #[test]
 fn a_missing_web_build_says_how_to_build_it() {
     let empty = tempfile::tempdir().unwrap();
-    let out = lcsd()
+    let out = lcsd_command()
         .args(["serve", "--port", "0", "--web-dir"])
         .arg(empty.path())
         .output()
@@ -422,4 +420,171 @@ fn two_requests_on_one_connection_are_both_answered_item7() {
         rest.to_ascii_lowercase().contains("content-length: 1\r\n"),
         "{rest:?}"
     );
+}
+
+/// A client that sends a whole request and then shuts down its write side (`printf 'GET /
+/// HTTP/1.0\r\n\r\n' | nc -N`, some `curl` options) is answered in full, and its connection is
+/// closed once the answer is sent, not after `--timeout`. Before, hyper took the end of the
+/// client's stream for an abort and closed the connection unanswered.
+#[test]
+fn serve_answers_half_closed_client_item7() {
+    let t = site_with_big_file(3 * MB);
+    let pattern: Vec<u8> = (0..1_000_003u32).map(|i| (i % 251) as u8).collect();
+    std::fs::write(t.path().join("data/pattern.bin"), &pattern).unwrap();
+    let (_server, port) = serve_in(
+        t.path(),
+        &["--web-dir", "web", "--data-dir", "data", "--timeout", "30"],
+    );
+    let started = Instant::now();
+    // nc's case: HTTP/1.0, no Host.
+    let r = send_half_closed(port, b"GET / HTTP/1.0\r\n\r\n");
+    assert_eq!(r.status, "HTTP/1.0 200 OK", "{}", r.head);
+    assert_eq!(r.body, b"<html>lcsd</html>");
+    // HTTP/1.1, closing and keep-alive: both answered, both closed after the answer.
+    for extra in ["Connection: close\r\n", ""] {
+        let r = send_half_closed(
+            port,
+            format!("GET /data/pattern.bin HTTP/1.1\r\nHost: localhost\r\n{extra}\r\n").as_bytes(),
+        );
+        assert_eq!(r.status, "HTTP/1.1 200 OK", "{extra:?}");
+        assert!(
+            r.body == pattern,
+            "{extra:?}: the body differs from the file"
+        );
+    }
+    // HEAD of a large file: the length, no body.
+    let r = send_half_closed(
+        port,
+        b"HEAD /data/big.bin HTTP/1.1\r\nHost: localhost\r\n\r\n",
+    );
+    assert_eq!(r.status, "HTTP/1.1 200 OK");
+    assert_eq!(r.header("content-length"), Some((3 * MB).to_string()));
+    assert_eq!(r.body, b"");
+    // Two pipelined requests, then the half-close: both answered, in order.
+    let r = send_half_closed(
+        port,
+        b"GET / HTTP/1.1\r\nHost: localhost\r\n\r\nHEAD /data/big.bin HTTP/1.1\r\nHost: localhost\r\n\r\n",
+    );
+    assert_eq!(r.status, "HTTP/1.1 200 OK");
+    let rest = String::from_utf8_lossy(&r.body).to_string();
+    assert!(
+        rest.starts_with("<html>lcsd</html>HTTP/1.1 200 OK\r\n"),
+        "{rest:?}"
+    );
+    // A refusal is answered too.
+    let r = send_half_closed(port, b"GET /../x HTTP/1.1\r\nHost: localhost\r\n\r\n");
+    assert_eq!(r.status, "HTTP/1.1 403 Forbidden");
+    assert!(
+        started.elapsed() < Duration::from_secs(15),
+        "half-closed connections waited for the timeout: {:?}",
+        started.elapsed()
+    );
+    // A head cut short by the half-close can never be completed: the connection is closed at
+    // once, with at most a 400, and never a file.
+    let asked = Instant::now();
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    s.write_all(b"GET / HTTP/1.1\r\nHost: localhost\r\n")
+        .unwrap();
+    s.shutdown(Shutdown::Write).unwrap();
+    let mut got = Vec::new();
+    match s.read_to_end(&mut got) {
+        Ok(_) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset => {}
+        Err(e) => panic!("a cut-short head was not closed: {e}"),
+    }
+    let got = String::from_utf8_lossy(&got).to_string();
+    assert!(
+        got.is_empty() || got.starts_with("HTTP/1.1 400 "),
+        "{got:?}"
+    );
+    assert!(
+        asked.elapsed() < Duration::from_secs(5),
+        "{:?}",
+        asked.elapsed()
+    );
+}
+
+/// HTTP/1.0 needs no Host header: such a request is answered (in HTTP/1.0) and its connection
+/// closed after the answer, as HTTP/1.0 wants. An HTTP/1.1 request without exactly one Host
+/// gets 400 (RFC 9112 section 3.2).
+#[test]
+fn http10_without_host_is_answered_and_http11_needs_one_host_item7() {
+    let t = site_with_big_file(5 * MB);
+    let (_server, port) = serve_in(t.path(), &["--web-dir", "web", "--data-dir", "data"]);
+    // `send` reads until the server closes: a connection kept open fails the test.
+    let r = send(port, b"GET / HTTP/1.0\r\n\r\n");
+    assert_eq!(r.status, "HTTP/1.0 200 OK", "{}", r.head);
+    assert_eq!(r.body, b"<html>lcsd</html>");
+    let r = send(port, b"HEAD /data/big.bin HTTP/1.0\r\n\r\n");
+    assert_eq!(r.status, "HTTP/1.0 200 OK", "{}", r.head);
+    assert_eq!(r.header("content-length"), Some((5 * MB).to_string()));
+    assert_eq!(r.body, b"");
+    assert_eq!(
+        send(port, b"GET /../x HTTP/1.0\r\n\r\n").status,
+        "HTTP/1.0 403 Forbidden"
+    );
+    for raw in [
+        &b"GET / HTTP/1.1\r\nConnection: close\r\n\r\n"[..],
+        b"GET / HTTP/1.1\r\nHost: a\r\nHost: b\r\nConnection: close\r\n\r\n",
+        b"HEAD /data/big.bin HTTP/1.1\r\nConnection: close\r\n\r\n",
+    ] {
+        let r = send(port, raw);
+        let shown = String::from_utf8_lossy(raw);
+        assert_eq!(r.status, "HTTP/1.1 400 Bad Request", "{shown:?}");
+        assert!(
+            String::from_utf8_lossy(&r.body).contains("Host") || raw.starts_with(b"HEAD"),
+            "{shown:?}: {:?}",
+            String::from_utf8_lossy(&r.body)
+        );
+    }
+}
+
+/// The bytes the process `pid` has read so far (Linux: `rchar` of /proc/PID/io, the bytes the
+/// `read` calls of all its threads returned, its file reads among them).
+#[cfg(target_os = "linux")]
+fn bytes_read(pid: u32) -> u64 {
+    let io = std::fs::read_to_string(format!("/proc/{pid}/io")).unwrap();
+    io.lines()
+        .find_map(|l| l.strip_prefix("rchar:"))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no rchar in /proc/{pid}/io"))
+}
+
+/// HEAD of a large file reads none of it (the length comes from its metadata), where GET of
+/// the same file reads all of it: the server's own read count tells them apart.
+#[cfg(target_os = "linux")]
+#[test]
+fn head_of_a_large_file_reads_none_of_it_item7() {
+    let big = 64 * MB;
+    let t = site_with_big_file(big);
+    let (server, port) = serve_in(t.path(), &["--web-dir", "web", "--data-dir", "data"]);
+    let pid = server.0.id();
+    // Settle the first request's one-off reads (thread start-up and the like).
+    assert_eq!(get(port, "/").0, "HTTP/1.1 200 OK");
+    let before = bytes_read(pid);
+    for _ in 0..5 {
+        let r = send(
+            port,
+            b"HEAD /data/big.bin HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+        );
+        assert_eq!(r.status, "HTTP/1.1 200 OK");
+        assert_eq!(r.header("content-length"), Some(big.to_string()));
+        assert_eq!(r.body, b"");
+    }
+    let head_read = bytes_read(pid) - before;
+    assert!(
+        head_read < MB,
+        "five HEADs of a {} MB file made the server read {head_read} bytes",
+        big / MB
+    );
+    // The measure can tell: one GET reads the whole file.
+    let before = bytes_read(pid);
+    let r = send(
+        port,
+        b"GET /data/big.bin HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+    );
+    assert_eq!(r.body.len() as u64, big);
+    let get_read = bytes_read(pid) - before;
+    assert!(get_read >= big, "a GET read only {get_read} bytes");
 }

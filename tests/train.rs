@@ -1,6 +1,9 @@
 //! Training end to end on a small GoToLocal dataset made by our own bot: losses go down, the same
 //! seed gives the same losses, `--resume` continues exactly, and bad input is a clear error.
 
+mod common;
+
+use common::{copy_dir, lcsd_command};
 use lcsd::data::{generate_demos, DatasetMeta, DatasetWriter, GenConfig};
 use lcsd::env::babyai::Level;
 use lcsd::model::Method;
@@ -156,7 +159,7 @@ fn bad_input_is_a_clear_error() {
 
 #[test]
 fn bench_train_prints_json_timings() {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lcsd"))
+    let out = lcsd_command()
         .args([
             "bench",
             "train",
@@ -200,7 +203,7 @@ fn bench_train_prints_json_timings() {
         );
     }
     // Bad arguments are refused.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lcsd"))
+    let out = lcsd_command()
         .args(["bench", "train", "--workload", "huge"])
         .output()
         .unwrap();
@@ -836,12 +839,4 @@ fn train_overwrite_discards_the_old_run() {
     );
     let got: Vec<_> = losses(&r).iter().map(strip_time).collect();
     assert_eq!(got, want, "not a fresh run");
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-    }
 }

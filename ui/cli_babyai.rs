@@ -110,6 +110,8 @@ fn snapshot(
         .into_par_iter()
         .map(|s| record_episode(level, s, !compact))
         .collect();
+    // What a killed `snapshot` left beside the output goes first.
+    lcsd::tmpfile::sweep_stale(lcsd::tmpfile::parent(&out));
     write_records(&out, &records).with_context(|| format!("writing {}", out.display()))?;
     let ok = records.iter().filter(|r| r.outcome == "success").count();
     println!(

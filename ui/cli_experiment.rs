@@ -254,7 +254,7 @@ fn table(a: TableArgs) -> Result<ExitCode> {
     let is_v1 = a.protocol.extension().is_some_and(|e| e == "json");
     let text = if is_v1 {
         let cfg: v1::ExperimentConfig = serde_json::from_str(
-            &std::fs::read_to_string(&a.protocol)
+            &lcsd::limits::read_json_file_bounded(&a.protocol)
                 .with_context(|| format!("reading {}", a.protocol.display()))?,
         )
         .with_context(|| {

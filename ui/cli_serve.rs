@@ -5,7 +5,10 @@
 //!
 //! Only GET and HEAD of files inside the web build folder and the data folders are answered;
 //! paths with `..`, backslashes or NULs, and files reached through links that leave those
-//! folders, are refused.
+//! folders, are refused. HTTP/1.0 requests (which need no Host header) are answered in
+//! HTTP/1.0; an HTTP/1.1 request without exactly one Host header gets 400. A client that
+//! shuts down its write side after its request (`nc -N`) is answered before the connection
+//! closes.
 //!
 //! HTTP is hyper's (one tokio thread for the sockets, a pool of [`FILE_THREADS`] for file reads),
 //! so that what one client can make the server hold is bounded: a request head of at most
@@ -296,6 +299,16 @@ fn text(status: StatusCode, msg: &'static str) -> Response<Payload> {
 
 /// The answer to one request (hyper has already refused heads it cannot parse).
 pub async fn answer(site: Arc<Site>, req: Request<Incoming>) -> Response<Payload> {
+    // RFC 9112 section 3.2: an HTTP/1.1 request has exactly one Host header, or gets 400.
+    // HTTP/1.0 has none to give (`printf 'GET / HTTP/1.0\r\n\r\n' | nc`) and is answered.
+    if req.version() == hyper::Version::HTTP_11
+        && req.headers().get_all(header::HOST).iter().count() != 1
+    {
+        return text(
+            StatusCode::BAD_REQUEST,
+            "an HTTP/1.1 request needs one Host header\n",
+        );
+    }
     let head = req.method() == Method::HEAD;
     if req.method() != Method::GET && !head {
         let mut r = text(StatusCode::METHOD_NOT_ALLOWED, "only GET and HEAD\n");
@@ -477,10 +490,17 @@ async fn serve(listener: tokio::net::TcpListener, site: Arc<Site>, timeout: Dura
             });
             // Errors are the client's (a timeout, a reset, a malformed head already answered by
             // hyper); the connection is closed and nothing else is affected.
+            // `half_close`: a client that shuts down its write side once the request is sent
+            // (`nc -N`, some `curl` options) is still answered; without it hyper takes the end
+            // of the client's stream for an abort and drops the request unanswered. What such a
+            // client can hold stays bounded: the answer is written under the same stall
+            // timeout, a head cut short by the close is an error at once, and the connection
+            // closes once the answers to the requests already received are sent.
             let _ = hyper::server::conn::http1::Builder::new()
                 .timer(TokioTimer::new())
                 .header_read_timeout(timeout)
                 .max_buf_size(MAX_HEAD)
+                .half_close(true)
                 .serve_connection(io, service)
                 .await;
         });

@@ -9,16 +9,16 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum DataError {
-    /// An operating-system error on `path`.
-    #[error("{}: I/O error while {action}: {source}", .path.display())]
+    /// An operating-system error on `path`. (The OS error is part of the message, not a
+    /// separate `source`, so that an error chain printed whole, `{:#}`, says it once.)
+    #[error("{}: I/O error while {action}: {err}", .path.display())]
     Io {
         /// The file or directory concerned.
         path: PathBuf,
         /// What was being done ("reading", "writing", "renaming", ...).
         action: &'static str,
         /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        err: std::io::Error,
     },
 
     /// A file the dataset needs does not exist.
@@ -31,13 +31,12 @@ pub enum DataError {
     },
 
     /// The manifest is not valid JSON or lacks fields.
-    #[error("{}: invalid manifest JSON: {source}", .path.display())]
+    #[error("{}: invalid manifest JSON: {err}", .path.display())]
     ManifestJson {
         /// The manifest path.
         path: PathBuf,
-        /// The parse error.
-        #[source]
-        source: serde_json::Error,
+        /// The parse error (in the message, not a separate `source`, like [`DataError::Io`]).
+        err: serde_json::Error,
     },
 
     /// The manifest's `format` field is not `"lcsd-dataset"`.
@@ -264,7 +263,52 @@ impl DataError {
         DataError::Io {
             path: path.into(),
             action,
-            source,
+            err: source,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// How `lcsd` prints an error: the whole chain, `error: {:#}`.
+    fn printed(e: DataError) -> String {
+        format!("{:#}", anyhow::Error::new(e))
+    }
+
+    /// Issue 10 item 13 (leftover): an I/O or JSON error of the dataset layer prints the
+    /// underlying error once, not once in the message and again as its source (`lcsd gen
+    /// --out /proc/x` printed "No such file or directory (os error 2)" twice).
+    #[test]
+    fn dataset_errors_say_the_os_error_once_item13() {
+        let cfg = crate::data::GenConfig {
+            level: crate::env::babyai::Level::from_name("BabyAI-GoToRedBall-v0").unwrap(),
+            episodes: 3,
+            seed: 0,
+            threads: 1,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("file");
+        std::fs::write(&file, "x").unwrap();
+        let out = file.join("data");
+        let e = crate::data::write_bot_dataset(&cfg, &out, false, &|| {}).unwrap_err();
+        let text = printed(e);
+        assert_eq!(text.matches("(os error").count(), 1, "{text}");
+        assert!(text.contains("file/data"), "{text}");
+        // A manifest that cannot be read (a folder) and one that is not JSON.
+        let ds = dir.path().join("ds");
+        std::fs::create_dir_all(ds.join("manifest.json")).unwrap();
+        let text = printed(crate::data::Dataset::open(&ds).err().unwrap());
+        assert_eq!(text.matches("(os error 21)").count(), 1, "{text}");
+        assert!(
+            text.contains("manifest.json: I/O error while reading"),
+            "{text}"
+        );
+        std::fs::remove_dir(ds.join("manifest.json")).unwrap();
+        std::fs::write(ds.join("manifest.json"), "{oops").unwrap();
+        let text = printed(crate::data::Dataset::open(&ds).err().unwrap());
+        assert_eq!(text.matches("key must be a string").count(), 1, "{text}");
+        assert!(text.contains("invalid manifest JSON"), "{text}");
     }
 }

@@ -369,11 +369,10 @@ impl DatasetWriter {
             extra: self.meta.extra,
         };
         manifest.check(&manifest_path)?;
-        let json =
-            serde_json::to_vec_pretty(&manifest).map_err(|source| DataError::ManifestJson {
-                path: manifest_path.clone(),
-                source,
-            })?;
+        let json = serde_json::to_vec_pretty(&manifest).map_err(|err| DataError::ManifestJson {
+            path: manifest_path.clone(),
+            err,
+        })?;
         let manifest_tmp = write_staged(&manifest_path, |w| {
             w.write_all(&json)
                 .and_then(|()| w.write_all(b"\n"))

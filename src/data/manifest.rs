@@ -259,9 +259,9 @@ impl Manifest {
 
     /// Parses manifest JSON `text` (read from `path`, for messages) and checks it.
     pub fn parse(text: &str, path: &Path) -> Result<Manifest, DataError> {
-        let json_err = |source| DataError::ManifestJson {
+        let json_err = |err| DataError::ManifestJson {
             path: path.to_path_buf(),
-            source,
+            err,
         };
         // Check format and version before the fields, so that a newer version's manifest is
         // reported as such and not as a missing field.

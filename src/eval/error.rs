@@ -57,13 +57,13 @@ pub enum EvalError {
         message: String,
     },
 
-    /// An operating-system error.
-    #[error("{}: I/O error while {action}: {source}", path.display())]
+    /// An operating-system error. (The OS error is part of the message, not a separate
+    /// `source`, so that an error chain printed whole, `{:#}`, says it once.)
+    #[error("{}: I/O error while {action}: {err}", path.display())]
     Io {
         path: PathBuf,
         action: &'static str,
-        #[source]
-        source: std::io::Error,
+        err: std::io::Error,
     },
 
     /// Loading the checkpoint or its text encoder failed.
@@ -124,13 +124,50 @@ impl EvalError {
         action: &'static str,
     ) -> impl FnOnce(std::io::Error) -> EvalError {
         let path = path.into();
-        move |source| EvalError::Io {
-            path,
-            action,
-            source,
-        }
+        move |err| EvalError::Io { path, action, err }
     }
 }
 
 /// The evaluator's result type.
 pub type Result<T, E = EvalError> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 10 item 13 (leftover): an evaluation I/O error prints the OS error once in the
+    /// whole chain (`error: {:#}`, as `lcsd` prints it), also when it comes from the dataset
+    /// layer: `lcsd eval --out /proc/x`, `report heatmap --episodes MISSING` and `eval
+    /// --rephrase MISSING` printed it twice.
+    #[test]
+    fn eval_errors_say_the_os_error_once_item13() {
+        let printed = |e: EvalError| format!("{:#}", anyhow::Error::new(e));
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing");
+        let cases = [
+            crate::eval::rollout::read_episodes(&missing.join("episodes.jsonl")).unwrap_err(),
+            crate::eval::rollout::read_summary(&missing.join("summary.json")).unwrap_err(),
+            crate::eval::Rephrase::load(&missing.join("r.txt")).unwrap_err(),
+            EvalError::from(crate::data::Dataset::open(&missing).err().unwrap()),
+            EvalError::from(crate::data::DataError::io(
+                &missing,
+                "reading",
+                std::io::Error::from_raw_os_error(2),
+            )),
+        ];
+        for e in cases {
+            let text = printed(e);
+            assert!(text.contains("missing"), "{text}");
+            assert!(text.matches("(os error").count() <= 1, "{text}");
+            assert_eq!(
+                text.matches("No such file").count(),
+                text.matches("(os error").count()
+            );
+        }
+        let file = dir.path().join("file");
+        std::fs::write(&file, "x").unwrap();
+        let e = crate::eval::rollout::prepare_output(&file.join("eval")).unwrap_err();
+        let text = printed(e);
+        assert_eq!(text.matches("(os error").count(), 1, "{text}");
+    }
+}

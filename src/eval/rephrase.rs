@@ -83,10 +83,14 @@ fn words_of(text: &str) -> Vec<Word> {
 }
 
 impl Rephrase {
-    /// Reads and parses `path`.
+    /// Reads and parses `path` (at most [`crate::limits::MAX_CONFIG_FILE_BYTES`]).
     pub fn load(path: &Path) -> Result<Rephrase> {
-        let text = std::fs::read_to_string(path)
-            .map_err(EvalError::io(path, "reading the rephrase file"))?;
+        let text = crate::limits::read_to_string_bounded(
+            path,
+            crate::limits::MAX_CONFIG_FILE_BYTES,
+            "MAX_CONFIG_FILE_BYTES",
+        )
+        .map_err(EvalError::io(path, "reading the rephrase file"))?;
         Rephrase::parse(&text, path)
     }
 
@@ -280,5 +284,34 @@ mod tests {
         );
         let e = Rephrase::load(Path::new("/no/such/rephrase.txt")).unwrap_err();
         assert!(matches!(e, EvalError::Io { .. }));
+    }
+
+    /// Issue 10 item 9: a rephrase file is read through a bound: a device without end is cut
+    /// off, a large file refused from its size, each naming the file and the constant.
+    #[test]
+    fn rephrase_file_is_bounded_item9() {
+        let dir = tempfile::tempdir().unwrap();
+        let zero = dir.path().join("zero.txt");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = Rephrase::load(&zero).unwrap_err().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(
+            e.contains("zero.txt") && e.contains("4 MiB") && e.contains("MAX_CONFIG_FILE_BYTES"),
+            "{e}"
+        );
+        let big = dir.path().join("big.txt");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(1 << 40)
+            .unwrap();
+        let e = Rephrase::load(&big).unwrap_err().to_string();
+        assert!(
+            e.contains("big.txt") && e.contains("MAX_CONFIG_FILE_BYTES"),
+            "{e}"
+        );
+        let ok = dir.path().join("ok.txt");
+        std::fs::write(&ok, "ball => sphere\n").unwrap();
+        assert_eq!(Rephrase::load(&ok).unwrap().apply("the ball"), "the sphere");
     }
 }

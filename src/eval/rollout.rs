@@ -846,7 +846,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Creates an evaluation's output folder and checks that files can be written there, before
 /// any rollout; removes the temporary files a killed evaluation left in it.
-fn prepare_output(dir: &Path) -> Result<()> {
+pub(crate) fn prepare_output(dir: &Path) -> Result<()> {
     crate::tmpfile::check_writable_dir(dir).map_err(|e| EvalError::io(e.path, e.action)(e.err))?;
     crate::tmpfile::sweep_stale(dir);
     Ok(())
@@ -869,45 +869,74 @@ pub fn write_outputs(dir: &Path, summary: &EvalSummary) -> Result<()> {
 }
 
 /// Reads an `episodes.jsonl`. A line that is not a complete record (a truncated or corrupt
-/// file) is an error `FILE:LINE: problem`; so is an empty file.
+/// file) is an error `FILE:LINE: problem`; so is an empty file. The file is read one line at a
+/// time and each line is bounded ([`crate::limits::MAX_LINE_BYTES`]), as is the number of
+/// records ([`crate::limits::MAX_EPISODES`]), so a corrupt file or a device (a symlink to
+/// `/dev/zero`) is refused after at most that much, not read without end.
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
-    let text = std::fs::read(path).map_err(EvalError::io(path, "reading the episodes file"))?;
+    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_EPISODES, MAX_LINE_BYTES};
+    let file =
+        std::fs::File::open(path).map_err(EvalError::io(path, "reading the episodes file"))?;
+    let mut reader = std::io::BufReader::new(file);
     let corrupt = |line: usize, message: String| EvalError::Corrupt {
         path: path.to_path_buf(),
         line,
         message,
     };
-    let text = String::from_utf8(text).map_err(|e| {
-        let line = 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count();
-        corrupt(
-            line,
-            "not UTF-8 text: not an episodes file, or a corrupt one".into(),
-        )
-    })?;
-    if text.trim().is_empty() {
-        return Err(corrupt(
-            1,
-            "the file holds no episode records (an empty evaluation file); rerun `lcsd eval --out`"
-                .into(),
-        ));
-    }
-    let ends_cleanly = text.ends_with('\n');
-    let lines: Vec<&str> = text.lines().collect();
-    let mut out = Vec::with_capacity(lines.len());
-    for (k, line) in lines.iter().enumerate() {
-        let no = k + 1;
-        let last = no == lines.len();
-        if line.trim().is_empty() {
+    let mut out = Vec::new();
+    let mut buf = Vec::new();
+    // The first blank line before any record: an error once a record follows it (a file of
+    // blank lines only is an empty file).
+    let mut blank = None;
+    for no in 1.. {
+        let newline = match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES)
+            .map_err(EvalError::io(path, "reading the episodes file"))?
+        {
+            LineRead::Eof => break,
+            LineRead::Line { newline } => newline,
+            LineRead::TooLong => {
+                let kind = LineErrorKind::TooLong {
+                    limit: MAX_LINE_BYTES,
+                    constant: "MAX_LINE_BYTES",
+                };
+                return Err(corrupt(
+                    no,
+                    format!("{kind}: not an episodes file, or a corrupt one"),
+                ));
+            }
+        };
+        if no as u64 > MAX_EPISODES {
             return Err(corrupt(
                 no,
+                format!(
+                    "more than {MAX_EPISODES} lines, the most episodes one evaluation holds (MAX_EPISODES in lcsd::limits)"
+                ),
+            ));
+        }
+        let Ok(line) = std::str::from_utf8(&buf) else {
+            return Err(corrupt(
+                no,
+                "not UTF-8 text: not an episodes file, or a corrupt one".into(),
+            ));
+        };
+        if line.trim().is_empty() {
+            if !out.is_empty() {
+                return Err(corrupt(
+                    no,
+                    "empty line where an episode record was expected".into(),
+                ));
+            }
+            blank.get_or_insert(no);
+            continue;
+        }
+        if let Some(b) = blank {
+            return Err(corrupt(
+                b,
                 "empty line where an episode record was expected".into(),
             ));
         }
         let r: EpisodeRecord = serde_json::from_str(line).map_err(|e| {
-            if last && !ends_cleanly {
+            if !newline {
                 corrupt(
                     no,
                     format!(
@@ -937,6 +966,13 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
             ));
         }
         out.push(r);
+    }
+    if out.is_empty() {
+        return Err(corrupt(
+            1,
+            "the file holds no episode records (an empty evaluation file); rerun `lcsd eval --out`"
+                .into(),
+        ));
     }
     Ok(out)
 }
@@ -1060,6 +1096,60 @@ mod tests {
         // Missing.
         let e = read_episodes(&dir.path().join("nope.jsonl")).unwrap_err();
         assert!(matches!(e, EvalError::Io { .. }));
+    }
+
+    /// Issue 10 item 9: `episodes.jsonl` is read one bounded line at a time: a device without
+    /// end (a symlink to `/dev/zero`) and a file whose second line is over the limit are refused
+    /// quickly, naming the file, the line, the limit and its constant; blank lines keep their
+    /// old meaning.
+    #[test]
+    fn episodes_file_is_read_in_bounded_lines_item9() {
+        use crate::limits::MAX_LINE_BYTES;
+        let dir = tempfile::tempdir().unwrap();
+        let zero = dir.path().join("zero.jsonl");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = read_episodes(&zero).unwrap_err().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(
+            e.contains(
+                "zero.jsonl:1: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"
+            ),
+            "{e}"
+        );
+        let p = dir.path().join("episodes.jsonl");
+        let mut text = serde_json::to_string(&record(0)).unwrap();
+        text.push('\n');
+        text.push_str(&" ".repeat(MAX_LINE_BYTES + 1));
+        text.push('\n');
+        std::fs::write(&p, &text).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("episodes.jsonl:2: line longer than") && e.contains("MAX_LINE_BYTES"),
+            "{e}"
+        );
+        // Exactly at the limit is a line like any other (here: blank after a record).
+        text.truncate(text.len() - 2);
+        text.push('\n');
+        std::fs::write(&p, &text).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(e.contains("episodes.jsonl:2: empty line"), "{e}");
+        // Blank lines before a record, and a file of blank lines only.
+        let one = serde_json::to_string(&record(0)).unwrap();
+        std::fs::write(&p, format!("\n \n{one}\n")).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(e.contains("episodes.jsonl:1: empty line"), "{e}");
+        std::fs::write(&p, "\n \n").unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(e.contains(":1: the file holds no episode records"), "{e}");
+        // A line that is not UTF-8, and CRLF line ends (read as before).
+        let mut bytes = format!("{one}\n").into_bytes();
+        bytes.extend_from_slice(b"\xff\xfe\n");
+        std::fs::write(&p, &bytes).unwrap();
+        let e = read_episodes(&p).unwrap_err().to_string();
+        assert!(e.contains("episodes.jsonl:2: not UTF-8"), "{e}");
+        std::fs::write(&p, format!("{one}\r\n{one}\r\n")).unwrap();
+        assert_eq!(read_episodes(&p).unwrap().len(), 2);
     }
 
     #[test]

@@ -548,7 +548,12 @@ fn run_method(dir: &Path) -> Option<String> {
             }
         }
     }
-    let s = std::fs::read_to_string(dir.join("config.toml")).ok()?;
+    let s = crate::limits::read_to_string_bounded(
+        &dir.join("config.toml"),
+        crate::limits::MAX_CONFIG_FILE_BYTES,
+        "MAX_CONFIG_FILE_BYTES",
+    )
+    .ok()?;
     let v: toml::Value = toml::from_str(&s).ok()?;
     v.get("model")?.get("method")?.as_str().map(str::to_string)
 }
@@ -556,40 +561,61 @@ fn run_method(dir: &Path) -> Option<String> {
 /// One logged iteration: its number and its keys.
 type MetricsRow = (f64, serde_json::Map<String, serde_json::Value>);
 
-/// One run's log: rows of (iteration, key -> value).
+/// One run's log: rows of (iteration, key -> value). The log is read one line at a time, each
+/// at most [`crate::limits::MAX_LINE_BYTES`] (a log of a million iterations reads; a corrupt
+/// line or a device without end is refused, naming the file, the line and the limit).
 fn read_metrics(path: &Path) -> Result<Vec<MetricsRow>, ReportError> {
-    let s = std::fs::read_to_string(path).map_err(|source| ReportError::Read {
+    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    let read_err = |err| ReportError::Read {
         path: path.to_path_buf(),
-        source,
-    })?;
-    let lines: Vec<&str> = s.lines().collect();
+        err,
+    };
+    let parse = |line: usize, msg: String| ReportError::Parse {
+        path: path.to_path_buf(),
+        msg: format!("line {line}: {msg}"),
+    };
+    let mut reader = std::io::BufReader::new(std::fs::File::open(path).map_err(read_err)?);
+    let mut buf = Vec::new();
     let mut rows = vec![];
-    for (i, line) in lines.iter().enumerate() {
+    for no in 1.. {
+        let newline =
+            match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES).map_err(read_err)? {
+                LineRead::Eof => break,
+                LineRead::Line { newline } => newline,
+                LineRead::TooLong => {
+                    let kind = LineErrorKind::TooLong {
+                        limit: MAX_LINE_BYTES,
+                        constant: "MAX_LINE_BYTES",
+                    };
+                    return Err(parse(
+                        no,
+                        format!("{kind}: not a metrics log, or a corrupt one"),
+                    ));
+                }
+            };
+        // A run still training may have half-written its last line.
+        let partial = !newline;
+        let line = match std::str::from_utf8(&buf) {
+            Ok(l) => l,
+            Err(_) if partial => break,
+            Err(_) => return Err(parse(no, "not UTF-8 text".into())),
+        };
         if line.trim().is_empty() {
             continue;
         }
         match serde_json::from_str::<serde_json::Value>(line) {
-            Ok(serde_json::Value::Object(m)) => {
+            Ok(serde_json::Value::Object(mut m)) => {
                 let it = m
                     .get("iteration")
                     .and_then(|v| v.as_f64())
                     .unwrap_or((rows.len() + 1) as f64);
+                // Only what a panel plots is kept: a long log holds a million rows.
+                m.retain(|k, _| k == "commit" || PANELS.iter().any(|p| p.3 == k));
                 rows.push((it, m));
             }
-            // A run still training may have half-written its last line.
-            Err(_) if i + 1 == lines.len() && !s.ends_with('\n') => {}
-            Ok(_) => {
-                return Err(ReportError::Parse {
-                    path: path.to_path_buf(),
-                    msg: format!("line {}: expected a JSON object", i + 1),
-                })
-            }
-            Err(e) => {
-                return Err(ReportError::Parse {
-                    path: path.to_path_buf(),
-                    msg: format!("line {}: {e}", i + 1),
-                })
-            }
+            Err(_) if partial => {}
+            Ok(_) => return Err(parse(no, "expected a JSON object".into())),
+            Err(e) => return Err(parse(no, e.to_string())),
         }
     }
     if rows.is_empty() {
@@ -607,6 +633,37 @@ fn read_metrics(path: &Path) -> Result<Vec<MetricsRow>, ReportError> {
 /// is left out. The commitment loss gets its own panel only when it differs from the codebook
 /// loss (the trainer logs both, equal in value for the standard VQ losses).
 pub fn run_curves(run_dirs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> {
+    run_curves_of(run_dirs, None)
+}
+
+/// The metric keys that [`run_curves`] can draw, in panel order.
+pub fn curve_keys() -> Vec<&'static str> {
+    let mut k: Vec<&str> = PANELS.iter().map(|p| p.3).collect();
+    k.insert(4, "commit");
+    k
+}
+
+/// [`run_curves`], keeping only the panels of the given metric keys (in [`curve_keys`]'s order)
+/// when `keys` is given: for a figure of one quantity across runs, such as the MI curves.
+pub fn run_curves_of(
+    run_dirs: &[PathBuf],
+    keys: Option<&[String]>,
+) -> Result<Vec<CurvePanel>, ReportError> {
+    if let Some(keys) = keys {
+        let known = curve_keys();
+        if keys.is_empty() {
+            return Err(ReportError::Invalid(format!(
+                "curves: no panel keys given (known: {})",
+                known.join(", ")
+            )));
+        }
+        if let Some(bad) = keys.iter().find(|k| !known.contains(&k.as_str())) {
+            return Err(ReportError::Invalid(format!(
+                "curves: unknown panel key {bad:?} (known: {})",
+                known.join(", ")
+            )));
+        }
+    }
     if run_dirs.is_empty() {
         return Err(ReportError::Invalid("curves: no run folders given".into()));
     }
@@ -672,6 +729,9 @@ pub fn run_curves(run_dirs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> 
             ),
         );
     }
+    if let Some(keys) = keys {
+        specs.retain(|s| keys.contains(&s.3));
+    }
     let mut panels = vec![];
     for (title, y_label, log_y, key) in specs {
         let curves: Vec<Curve> = runs
@@ -697,10 +757,104 @@ pub fn run_curves(run_dirs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> 
         }
     }
     if panels.is_empty() {
+        let wanted: Vec<String> = match keys {
+            Some(k) => k.to_vec(),
+            None => PANELS.iter().map(|p| p.3.to_string()).collect(),
+        };
         return Err(ReportError::Invalid(format!(
             "curves: none of the runs' metrics.jsonl logs has any of the keys {}",
-            PANELS.iter().map(|p| p.3).collect::<Vec<_>>().join(", ")
+            wanted.join(", ")
         )));
     }
     Ok(panels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 10 item 9: a run's `metrics.jsonl` is read one bounded line at a time: a long log
+    /// reads, a line over `MAX_LINE_BYTES` or a symlink to `/dev/zero` is refused quickly,
+    /// naming the file, the line and the constant; a half-written last line is skipped.
+    #[test]
+    fn metrics_are_read_in_bounded_lines_item9() {
+        use crate::limits::MAX_LINE_BYTES;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("metrics.jsonl");
+        let text: String = (1..=50_000)
+            .map(|i| format!("{{\"iteration\":{i},\"loss\":{i}.5,\"lr\":0.1}}\n"))
+            .collect();
+        // Half-written, cut inside a UTF-8 character.
+        let mut log = text.into_bytes();
+        log.extend_from_slice(b"{\"iteration\":50001,\"lo\xc3");
+        std::fs::write(&p, &log).unwrap();
+        let rows = read_metrics(&p).unwrap();
+        assert_eq!(rows.len(), 50_000);
+        assert_eq!(rows[9].0, 10.0);
+        assert_eq!(rows[9].1.get("loss").and_then(|v| v.as_f64()), Some(10.5));
+        assert!(rows[9].1.get("lr").is_none(), "unplotted keys are dropped");
+        // A line over the limit.
+        let mut bytes = b"{\"iteration\":1,\"loss\":1}\n".to_vec();
+        bytes.extend(std::iter::repeat_n(b' ', MAX_LINE_BYTES + 1));
+        bytes.push(b'\n');
+        std::fs::write(&p, &bytes).unwrap();
+        let e = read_metrics(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("metrics.jsonl: line 2: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"),
+            "{e}"
+        );
+        // A device without end.
+        let zero = dir.path().join("zero.jsonl");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = read_metrics(&zero).unwrap_err().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(e.contains("zero.jsonl: line 1: line longer than"), "{e}");
+        // A bad line that is not the last one is still an error; a missing log too.
+        std::fs::write(&p, b"{\"iteration\":1}\n\xff\n{\"iteration\":2}\n").unwrap();
+        let e = read_metrics(&p).unwrap_err().to_string();
+        assert!(e.contains("line 2: not UTF-8"), "{e}");
+        let e = read_metrics(&dir.path().join("none.jsonl")).unwrap_err();
+        assert!(matches!(e, ReportError::Read { .. }), "{e}");
+    }
+
+    /// Issue 9 item 12 (the MI figure): `--panels` keeps only the named metrics' panels, in
+    /// order, and refuses unknown keys naming the known ones.
+    #[test]
+    fn panels_can_be_chosen_by_metric_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        std::fs::create_dir_all(&run).unwrap();
+        let log: String = (1..=20)
+            .map(|i| {
+                format!(
+                    "{{\"iteration\":{i},\"loss\":{i}.5,\"mi_bits\":0.{i},\"mi_relative_bits\":0.{i}5}}\n"
+                )
+            })
+            .collect();
+        std::fs::write(run.join("metrics.jsonl"), log).unwrap();
+        let all = run_curves(std::slice::from_ref(&run)).unwrap();
+        assert_eq!(all.len(), 3);
+        let keys = vec!["mi_relative_bits".to_string(), "mi_bits".to_string()];
+        let mi = run_curves_of(std::slice::from_ref(&run), Some(&keys)).unwrap();
+        let titles: Vec<&str> = mi.iter().map(|p| p.title.as_str()).collect();
+        assert_eq!(
+            titles,
+            [
+                "MI(Z; X), soft assignment τ = 1",
+                "MI(Z; X), τ relative to code spread"
+            ]
+        );
+        let e = run_curves_of(std::slice::from_ref(&run), Some(&["mi".to_string()]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("unknown panel key \"mi\"") && e.contains("mi_bits"),
+            "{e}"
+        );
+        let e = run_curves_of(std::slice::from_ref(&run), Some(&["recon".to_string()]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("has any of the keys recon"), "{e}");
+    }
 }

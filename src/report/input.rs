@@ -101,9 +101,9 @@ struct MatrixFile {
 }
 
 fn read(path: &Path) -> Result<String, ReportError> {
-    crate::limits::read_json_file_bounded(path).map_err(|source| ReportError::Read {
+    crate::limits::read_json_file_bounded(path).map_err(|err| ReportError::Read {
         path: path.to_path_buf(),
-        source,
+        err,
     })
 }
 

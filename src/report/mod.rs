@@ -34,7 +34,10 @@ mod render;
 pub mod snapshots;
 
 pub use codebook::{codebook_dimensions, codebook_png, codebook_png_bytes};
-pub use curves::{curves_dimensions, curves_png, curves_png_bytes, run_curves, run_label};
+pub use curves::{
+    curve_keys, curves_dimensions, curves_png, curves_png_bytes, run_curves, run_curves_of,
+    run_label,
+};
 pub use heatmap::{heatmap_dimensions, heatmap_png, heatmap_png_bytes};
 pub use input::{normalise_matrix, MatrixNorm};
 
@@ -99,16 +102,12 @@ pub struct CurvePanel {
 /// Why a report could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    #[error("cannot write {}: {source}", path.display())]
-    Write {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    // The OS error is part of the message, not a separate `source` (a field of that name would
+    // be one), so that an error chain printed whole (`{:#}`) says it once.
+    #[error("cannot write {}: {err}", path.display())]
+    Write { path: PathBuf, err: std::io::Error },
+    #[error("cannot read {}: {err}", path.display())]
+    Read { path: PathBuf, err: std::io::Error },
     #[error("{}: {msg}", path.display())]
     Parse { path: PathBuf, msg: String },
     /// The data cannot be drawn (NaN, empty, ragged, mismatched labels).

@@ -6,7 +6,6 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::FontTransform;
-use std::io::Write;
 use std::path::Path;
 #[cfg(not(target_arch = "wasm32"))]
 use std::sync::OnceLock;
@@ -132,42 +131,22 @@ impl Canvas {
     }
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder, then a rename, so a
-/// reader never sees half a PNG and a failed write leaves an older file intact.
+/// Writes `bytes` to `path` atomically and durably, as every lcsd writer does
+/// ([`crate::tmpfile::write_atomic`]): a temporary file `.NAME.tmp.PID.N` in the same folder
+/// (removed again if the write fails; left by a killed process, it is one that
+/// [`crate::tmpfile::sweep_stale`] removes), fsync, rename, fsync of the folder. A reader never
+/// sees half a PNG and a failed write leaves an older file intact.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    let werr = |source: std::io::Error| ReportError::Write {
-        path: path.to_path_buf(),
-        source,
-    };
-    let name = path.file_name().ok_or_else(|| {
-        werr(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "the path names no file",
-        ))
-    })?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    // Unique per process and call, so concurrent writers never share a temporary file.
-    static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let seq = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(
-        ".{}.{}-{seq}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let res = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = res {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(werr(e));
+    if path.file_name().is_none() {
+        return Err(ReportError::Write {
+            path: path.to_path_buf(),
+            err: std::io::Error::new(std::io::ErrorKind::InvalidInput, "the path names no file"),
+        });
     }
-    Ok(())
+    crate::tmpfile::write_atomic(path, bytes).map_err(|e| ReportError::Write {
+        path: path.to_path_buf(),
+        err: std::io::Error::new(e.err.kind(), format!("{}: {}", e.action, e.err)),
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -410,6 +389,85 @@ fn trim(s: String) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn listing(d: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// Issue 10 item 11: the PNG writer makes its temporary file by the shared scheme
+    /// (`.NAME.tmp.PID.N`, `crate::tmpfile`), so what a killed writer leaves is recognised and
+    /// removed by `sweep_stale`; a failed write leaves nothing and the older file intact.
+    /// (A child process, this test binary again, writes in a loop until it is stopped with a
+    /// temporary file present and killed.)
+    #[test]
+    fn a_killed_png_writer_leaves_a_sweepable_temp_file_item11() {
+        const CHILD: &str = "LCSD_ITEM11_PNG_WRITER";
+        if let Some(dest) = std::env::var_os(CHILD) {
+            let bytes = vec![7u8; 16 << 20];
+            loop {
+                write_atomic(Path::new(&dest), &bytes).unwrap();
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("fig.png");
+        write_atomic(&png, b"old").unwrap();
+        write_atomic(&png, b"new").unwrap();
+        assert_eq!(std::fs::read(&png).unwrap(), b"new");
+        let blocked = dir.path().join("blocked.png");
+        std::fs::create_dir_all(blocked.join("inside")).unwrap();
+        let e = write_atomic(&blocked, b"x").unwrap_err();
+        assert!(matches!(e, ReportError::Write { .. }), "{e}");
+        assert!(
+            e.to_string().contains("blocked.png: renaming into place"),
+            "{e}"
+        );
+        assert_eq!(listing(dir.path()), ["blocked.png", "fig.png"]);
+        if !Path::new("/proc/self").exists() {
+            return;
+        }
+        let test = format!(
+            "{}::a_killed_png_writer_leaves_a_sweepable_temp_file_item11",
+            module_path!()
+        );
+        let test = test.strip_prefix("lcsd::").unwrap_or(&test).to_string();
+        let leftover = crate::tmpfile::kill_writer_mid_write(dir.path(), &png, |cmd| {
+            cmd.args([test.as_str(), "--exact", "--nocapture", "--test-threads=1"])
+                .env(CHILD, &png);
+        });
+        let name = leftover.file_name().unwrap().to_str().unwrap();
+        assert!(name.starts_with(".fig.png.tmp."), "{name}");
+        assert_eq!(
+            crate::tmpfile::sweep_stale(dir.path()),
+            std::slice::from_ref(&leftover)
+        );
+        assert_eq!(listing(dir.path()), ["blocked.png", "fig.png"]);
+        // The destination is the old file or one whole new one, never a part.
+        let got = std::fs::read(&png).unwrap();
+        assert!(got == b"new" || got == vec![7u8; 16 << 20]);
+    }
+
+    /// Issue 10 item 13 (leftover): a report's read or write error prints the OS error once in
+    /// the whole chain (`error: {:#}`, as `lcsd` prints it); `report curves MISSING` printed it
+    /// twice.
+    #[test]
+    fn report_errors_say_the_os_error_once_item13() {
+        let printed = |e: ReportError| format!("{:#}", anyhow::Error::new(e));
+        let dir = tempfile::tempdir().unwrap();
+        let e = write_atomic(&dir.path().join("none/fig.png"), b"x").unwrap_err();
+        let text = printed(e);
+        assert!(text.starts_with("cannot write "), "{text}");
+        assert!(text.contains("none/fig.png"), "{text}");
+        assert_eq!(text.matches("(os error 2)").count(), 1, "{text}");
+        let e = super::super::run_curves(&[dir.path().join("missing")]).unwrap_err();
+        let text = printed(e);
+        assert!(text.contains("missing/metrics.jsonl"), "{text}");
+        assert_eq!(text.matches("(os error 2)").count(), 1, "{text}");
+    }
 
     #[test]
     fn ticks_cover_the_range() {

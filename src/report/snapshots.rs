@@ -30,19 +30,38 @@ fn parse_err(path: &Path, msg: impl Into<String>) -> ReportError {
 /// skipped; a run with none is an error naming it).
 pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
     let root = run.join("snapshots");
-    let entries = std::fs::read_dir(&root).map_err(|source| ReportError::Read {
+    let entries = std::fs::read_dir(&root).map_err(|err| ReportError::Read {
         path: root.clone(),
-        source,
+        err,
     })?;
     let mut elapsed = std::collections::HashMap::new();
     // (iteration, batch transitions) of every logged line, in log order.
     let mut batches: Vec<(u64, f64)> = Vec::new();
     let log = run.join("metrics.jsonl");
-    if let Ok(text) = std::fs::read_to_string(&log) {
+    // Read one line at a time, each bounded (a long run's log is hundreds of MB); a missing or
+    // unreadable log only leaves the times out, a line over the limit is refused.
+    if let Ok(file) = std::fs::File::open(&log) {
+        use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+        let mut reader = std::io::BufReader::new(file);
+        let mut buf = Vec::new();
         // `elapsed_s` restarts from 0 when a run is resumed: add up the sittings.
         let (mut offset, mut prev) = (0.0, 0.0);
-        for line in text.lines() {
-            if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
+        for no in 1.. {
+            match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES) {
+                Ok(LineRead::Line { .. }) => {}
+                Ok(LineRead::Eof) | Err(_) => break,
+                Ok(LineRead::TooLong) => {
+                    let kind = LineErrorKind::TooLong {
+                        limit: MAX_LINE_BYTES,
+                        constant: "MAX_LINE_BYTES",
+                    };
+                    return Err(parse_err(
+                        &log,
+                        format!("line {no}: {kind}: not a metrics log, or a corrupt one"),
+                    ));
+                }
+            }
+            if let Ok(v) = serde_json::from_slice::<serde_json::Value>(&buf) {
                 if let (Some(i), Some(e)) = (v["iteration"].as_u64(), v["elapsed_s"].as_f64()) {
                     if e < prev {
                         offset += prev;
@@ -217,5 +236,32 @@ mod tests {
             "{e}"
         );
         assert!(run_snapshots(dir.path()).is_err());
+    }
+
+    /// Issue 10 item 9: the run's metrics log is read in bounded lines: a line over
+    /// `MAX_LINE_BYTES` (or a log that is a symlink to `/dev/zero`) is refused quickly, naming
+    /// the log, the line and the constant.
+    #[test]
+    fn snapshot_metrics_are_read_in_bounded_lines_item9() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        let e = run.join("snapshots/iter-00000010/eval");
+        std::fs::create_dir_all(&e).unwrap();
+        std::fs::write(e.join("summary.json"), "{\"success_rate\": 0.5}").unwrap();
+        std::os::unix::fs::symlink("/dev/zero", run.join("metrics.jsonl")).unwrap();
+        let t0 = std::time::Instant::now();
+        let err = run_snapshots(&run).unwrap_err().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(
+            err.contains("metrics.jsonl: line 1: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"),
+            "{err}"
+        );
+        std::fs::remove_file(run.join("metrics.jsonl")).unwrap();
+        std::fs::write(
+            run.join("metrics.jsonl"),
+            b"{\"iteration\":10,\"elapsed_s\":3.0}\n\xff\n",
+        )
+        .unwrap();
+        assert_eq!(run_snapshots(&run).unwrap()[0].elapsed_s, Some(3.0));
     }
 }

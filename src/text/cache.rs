@@ -68,7 +68,17 @@ pub fn default_cache_dir() -> Option<PathBuf> {
 }
 
 fn read_disk(path: &Path, fingerprint: &str, dim: usize) -> Result<DiskStore, String> {
-    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    use crate::limits::{read_bounded, MAX_EMBEDDING_CACHE_BYTES};
+    // Only a regular file is a cache this module wrote (reading a device up to the limit would
+    // cost the whole limit in memory); its size is checked before it is read.
+    if !std::fs::metadata(path)
+        .map_err(|e| e.to_string())?
+        .is_file()
+    {
+        return Err("not a regular file".into());
+    }
+    let bytes = read_bounded(path, MAX_EMBEDDING_CACHE_BYTES, "MAX_EMBEDDING_CACHE_BYTES")
+        .map_err(|e| e.to_string())?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| e.to_string())?;
     let meta = meta.metadata().clone().unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some(DISK_FORMAT)
@@ -144,6 +154,19 @@ impl DiskStore {
         );
         let bytes = safetensors::tensor::serialize([("vectors", view)], Some(meta))
             .map_err(|e| std::io::Error::other(e.to_string()))?;
+        // A file the next start would refuse to read is not written.
+        let limit = crate::limits::MAX_EMBEDDING_CACHE_BYTES;
+        if bytes.len() as u64 > limit {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::FileTooLarge,
+                format!(
+                    "{} texts make {} bytes, over the limit of {} (MAX_EMBEDDING_CACHE_BYTES in lcsd::limits); not written",
+                    self.order.len(),
+                    bytes.len(),
+                    crate::limits::format_bytes(limit)
+                ),
+            ));
+        }
         if let Some(dir) = self.path.parent() {
             std::fs::create_dir_all(dir)?;
         }
@@ -386,5 +409,46 @@ impl EmbeddingCache {
 impl Drop for EmbeddingCache {
     fn drop(&mut self) {
         self.flush();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 10 item 9: the on-disk embedding cache is read through
+    /// `MAX_EMBEDDING_CACHE_BYTES`: a larger file is refused from its size, naming the constant,
+    /// and a device (a symlink to `/dev/zero`) is refused unread (the caller then ignores the
+    /// file with a warning and rebuilds it); a real cache still reads back.
+    #[test]
+    fn disk_cache_is_read_through_a_bound_item9() {
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.safetensors");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(crate::limits::MAX_EMBEDDING_CACHE_BYTES + 1)
+            .unwrap();
+        let e = read_disk(&big, "fp", 4).err().unwrap();
+        assert!(
+            e.contains("2 GiB") && e.contains("MAX_EMBEDDING_CACHE_BYTES"),
+            "{e}"
+        );
+        let zero = dir.path().join("zero.safetensors");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = read_disk(&zero, "fp", 4).err().unwrap();
+        assert!(t0.elapsed().as_secs() < 5, "{:?}", t0.elapsed());
+        assert_eq!(e, "not a regular file");
+        // A cache written by the store reads back.
+        let path = dir.path().join("ok.safetensors");
+        let store = DiskStore {
+            path: path.clone(),
+            vectors: HashMap::from([("go to the ball".to_string(), Arc::from(&[1.0f32, 2.0][..]))]),
+            order: vec!["go to the ball".to_string()],
+            dirty: 1,
+        };
+        store.write("fp", 2).unwrap();
+        let back = read_disk(&path, "fp", 2).unwrap();
+        assert_eq!(&*back.vectors["go to the ball"], &[1.0, 2.0]);
     }
 }

@@ -27,17 +27,22 @@ pub(crate) enum Family {
     Clip,
 }
 
-/// Reads a whole file; a missing file is [`TextError::MissingFile`].
+/// Reads a whole file (bounded by [`crate::limits::MAX_WEIGHT_FILE_BYTES`]: the encoder's
+/// weights are its largest file); a missing file is [`TextError::MissingFile`].
 pub(crate) fn read_bytes(path: &Path, hint: &str) -> Result<Vec<u8>, TextError> {
-    match std::fs::read(path) {
+    match crate::limits::read_bounded(
+        path,
+        crate::limits::MAX_WEIGHT_FILE_BYTES,
+        "MAX_WEIGHT_FILE_BYTES",
+    ) {
         Ok(bytes) => Ok(bytes),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(TextError::MissingFile {
             path: path.to_path_buf(),
             hint: hint.to_string(),
         }),
-        Err(source) => Err(TextError::Io {
+        Err(err) => Err(TextError::Io {
             path: path.to_path_buf(),
-            source,
+            err,
         }),
     }
 }

@@ -91,12 +91,10 @@ pub enum TextError {
     #[error("{}: file not found{}", path.display(), hint_suffix(hint))]
     MissingFile { path: PathBuf, hint: String },
     /// A file exists but could not be read.
-    #[error("{}: cannot read: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    /// (The I/O error is part of the message and not a `source`, so that an error chain does
+    /// not print it twice.)
+    #[error("{}: cannot read: {err}", path.display())]
+    Io { path: PathBuf, err: std::io::Error },
     /// `config.json` (or another JSON configuration file) is malformed or has unsupported values.
     #[error("{}: {reason}", path.display())]
     Config { path: PathBuf, reason: String },

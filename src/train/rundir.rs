@@ -382,7 +382,8 @@ impl RunLock {
                 .map_err(io(&path, "opening the run's lock file"))?;
             let mut text = String::new();
             let held = flock_exclusive(&f);
-            let _ = f.read_to_string(&mut text);
+            // A pid and a newline; bounded, should the file be anything else.
+            let _ = (&f).take(64).read_to_string(&mut text);
             let holder: Option<i32> = text.trim().parse().ok();
             match held {
                 Ok(()) => {}
@@ -468,14 +469,11 @@ impl MetricsLog {
         })
     }
 
-    /// The log of a resumed run: cut back to `iteration` (the checkpoint's), then appended to.
+    /// The log of a resumed run: cut back to `iteration` (the checkpoint's, see [`cut_log`]),
+    /// then appended to.
     pub fn resume(path: &Path, iteration: u64) -> Result<MetricsLog> {
         if path.exists() {
-            let text = std::fs::read(path).map_err(io(path, "reading the metrics log"))?;
-            let kept = truncate_log(&text, iteration);
-            if kept.len() != text.len() {
-                write_atomic(path, &kept)?;
-            }
+            cut_log(path, iteration)?;
         }
         let file = OpenOptions::new()
             .create(true)
@@ -509,6 +507,15 @@ impl MetricsLog {
     }
 }
 
+/// Whether a whole line (without its `\n`) of a metrics log is kept when the log is cut back to
+/// `iteration`: a JSON object whose `iteration` is at most that.
+fn keeps_line(line: &[u8], iteration: u64) -> bool {
+    serde_json::from_slice::<serde_json::Value>(line)
+        .ok()
+        .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
+        .is_some_and(|i| i <= iteration)
+}
+
 /// The whole lines of a metrics log whose `iteration` is at most `iteration` (a partial last
 /// line and lines that are not a JSON object with an iteration are dropped).
 pub fn truncate_log(text: &[u8], iteration: u64) -> Vec<u8> {
@@ -517,14 +524,91 @@ pub fn truncate_log(text: &[u8], iteration: u64) -> Vec<u8> {
     while let Some(end) = rest.iter().position(|&b| b == b'\n') {
         let line = &rest[..=end];
         rest = &rest[end + 1..];
-        let it = serde_json::from_slice::<serde_json::Value>(&line[..end])
-            .ok()
-            .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()));
-        if it.is_some_and(|i| i <= iteration) {
+        if keeps_line(&line[..end], iteration) {
             out.extend_from_slice(line);
         }
     }
     out
+}
+
+/// Cuts the metrics log at `path` back to `iteration` as [`truncate_log`] does, reading it one
+/// line at a time (a log of a million iterations is hundreds of MB): while every line is kept
+/// nothing is written; from the first dropped line on, the kept lines go to a temporary file
+/// that replaces the log atomically at the end. A line longer than
+/// [`crate::limits::MAX_LINE_BYTES`] (no line lcsd writes; a corrupt file or a device) is
+/// refused, naming the file, the line and the limit.
+pub fn cut_log(path: &Path, iteration: u64) -> Result<()> {
+    use crate::limits::{read_line_bounded, LineError, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    use std::io::{BufReader, BufWriter};
+    let fs_err = |e: crate::tmpfile::FsError| TrainError::Io {
+        path: e.path,
+        action: e.action,
+        err: e.err,
+    };
+    let reading = "reading the metrics log";
+    let mut reader = BufReader::new(File::open(path).map_err(io(path, reading))?);
+    let mut buf = Vec::new();
+    // Bytes of the lines read so far while all were kept; then the rewrite.
+    let mut kept: u64 = 0;
+    let mut rewrite: Option<(crate::tmpfile::TempFile, BufWriter<File>)> = None;
+    for line in 1.. {
+        let newline = match read_line_bounded(&mut reader, &mut buf, MAX_LINE_BYTES)
+            .map_err(io(path, reading))?
+        {
+            LineRead::Eof => break,
+            LineRead::Line { newline } => newline,
+            LineRead::TooLong => {
+                let e = LineError {
+                    line,
+                    kind: LineErrorKind::TooLong {
+                        limit: MAX_LINE_BYTES,
+                        constant: "MAX_LINE_BYTES",
+                    },
+                };
+                return Err(TrainError::Config {
+                    path: path.to_path_buf(),
+                    msg: format!(
+                        "{e}: not a metrics log, or a corrupt one; move it away to resume"
+                    ),
+                });
+            }
+        };
+        let keep = newline && keeps_line(&buf, iteration);
+        match &mut rewrite {
+            None if keep => kept += buf.len() as u64 + 1,
+            None => {
+                let (tmp, f) = crate::tmpfile::TempFile::create_for(path).map_err(fs_err)?;
+                let mut w = BufWriter::new(f);
+                let mut prefix = File::open(path).map_err(io(path, reading))?.take(kept);
+                let copied =
+                    std::io::copy(&mut prefix, &mut w).map_err(io(tmp.path(), "writing"))?;
+                if copied != kept {
+                    return Err(TrainError::Mismatch(format!(
+                        "{}: the metrics log changed while it was being cut back",
+                        path.display()
+                    )));
+                }
+                rewrite = Some((tmp, w));
+            }
+            Some((tmp, w)) => {
+                if keep {
+                    w.write_all(&buf)
+                        .and_then(|()| w.write_all(b"\n"))
+                        .map_err(io(tmp.path(), "writing"))?;
+                }
+            }
+        }
+    }
+    if let Some((tmp, w)) = rewrite {
+        let f = w
+            .into_inner()
+            .map_err(|e| io(tmp.path(), "writing")(e.into_error()))?;
+        f.sync_all().map_err(io(tmp.path(), "syncing"))?;
+        drop(f);
+        tmp.commit(path).map_err(fs_err)?;
+        sync_dir(parent(path))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -726,5 +810,61 @@ mod tests {
         // A fresh run replaces the log.
         drop(MetricsLog::fresh(&p).unwrap());
         assert_eq!(std::fs::read_to_string(&p).unwrap(), "");
+    }
+
+    /// Issue 10 item 9: resume reads the metrics log one bounded line at a time. It cuts it
+    /// exactly as `truncate_log` does (left alone when every line is kept), refuses a line over
+    /// `MAX_LINE_BYTES` or a device without end quickly, naming the file, the line and the
+    /// constant, and leaves no temporary file behind.
+    #[test]
+    fn metrics_log_is_cut_in_bounded_lines_item9() {
+        use crate::limits::MAX_LINE_BYTES;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(METRICS_FILE);
+        let line = |i: u64| format!("{{\"iteration\":{i},\"loss\":1.0}}\n");
+        let cases: Vec<String> = vec![
+            (1..=5).map(line).collect(),
+            (1..=9).map(line).collect(),
+            format!("{}garbage\n{}{{\"iter", line(1), line(2)),
+            format!("{}[1]\n\n{}{}", line(3), line(9), line(4)),
+            String::new(),
+        ];
+        for text in &cases {
+            std::fs::write(&p, text).unwrap();
+            let before = std::fs::metadata(&p).unwrap().modified().unwrap();
+            cut_log(&p, 5).unwrap();
+            let got = std::fs::read(&p).unwrap();
+            assert_eq!(got, truncate_log(text.as_bytes(), 5), "{text:?}");
+            if got == text.as_bytes() {
+                assert_eq!(std::fs::metadata(&p).unwrap().modified().unwrap(), before);
+            }
+            assert_eq!(names(dir.path()), [METRICS_FILE]);
+        }
+        // A long log streams through (the lines after the checkpoint dropped).
+        let long: String = (1..=20_000).map(line).collect();
+        std::fs::write(&p, &long).unwrap();
+        drop(MetricsLog::resume(&p, 10_000).unwrap());
+        assert_eq!(std::fs::read_to_string(&p).unwrap().lines().count(), 10_000);
+        // One line over the limit: refused, the log left as it was.
+        let mut text = line(1).into_bytes();
+        text.extend(std::iter::repeat_n(b'x', MAX_LINE_BYTES + 1));
+        text.push(b'\n');
+        std::fs::write(&p, &text).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = MetricsLog::resume(&p, 5).err().unwrap().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(
+            e.contains("metrics.jsonl: line 2: line longer than 16777216 bytes (MAX_LINE_BYTES in lcsd::limits)"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(&p).unwrap(), text);
+        assert_eq!(names(dir.path()), [METRICS_FILE]);
+        // A symlink to /dev/zero.
+        std::fs::remove_file(&p).unwrap();
+        std::os::unix::fs::symlink("/dev/zero", &p).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = MetricsLog::resume(&p, 5).err().unwrap().to_string();
+        assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+        assert!(e.contains("line 1: line longer than"), "{e}");
     }
 }

@@ -53,8 +53,9 @@ pub enum TrainError {
     },
     #[error("{0}")]
     Mismatch(String),
+    /// (Not a `source`: the message already holds candle's, and a chain would print it twice.)
     #[error("candle: {0}")]
-    Candle(#[from] candle_core::Error),
+    Candle(candle_core::Error),
     /// Training diverged. Nothing from this iteration on was checkpointed; `checkpoint` is
     /// the last checkpoint written before it (folder and iteration), if any.
     #[error(
@@ -67,6 +68,12 @@ pub enum TrainError {
         value: f32,
         checkpoint: Option<(PathBuf, u64)>,
     },
+}
+
+impl From<candle_core::Error> for TrainError {
+    fn from(e: candle_core::Error) -> Self {
+        TrainError::Candle(e)
+    }
 }
 
 type Result<T> = std::result::Result<T, TrainError>;
