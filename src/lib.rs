@@ -11,6 +11,7 @@ pub mod experiment;
 pub mod limits;
 pub mod model;
 pub mod report;
+pub mod sample_data;
 pub mod session;
 pub mod text;
 pub mod tmpfile;

@@ -2,6 +2,9 @@
 //! dataset: every command applied, determinism of scripts, bad input as clear error outcomes
 //! that leave the session usable, the worker thread, `lcsd check`, and the headless CLI.
 
+mod common;
+
+use common::{copy_dir, rehash_weights};
 use lcsd::model::{Method, Model, ModelConfig};
 use lcsd::session::{check, quote, Command, Session, Worker, WorkerEvent};
 use lcsd::train::{train, TrainConfig, TrainOptions};
@@ -48,17 +51,6 @@ fn lcsd_ckpt() -> &'static Path {
 fn lisa_ckpt() -> &'static Path {
     static C: OnceLock<PathBuf> = OnceLock::new();
     C.get_or_init(|| trained(Method::DiffusionLisa, "builtin"))
-}
-
-/// Records the current `model.safetensors` of checkpoint folder `ckpt` in its checkpoint.json,
-/// as training would have: a test that swaps in other weights reaches the check after the hash.
-fn rehash_weights(ckpt: &Path) {
-    let path = ckpt.join("checkpoint.json");
-    let mut m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    m["weights"] =
-        serde_json::json!([lcsd::train::WeightFile::of(ckpt, "model.safetensors").unwrap()]);
-    std::fs::write(&path, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
 }
 
 fn q(p: &Path) -> String {
@@ -249,14 +241,6 @@ fn the_worker_gives_the_same_outcomes_as_the_session() {
     assert!(saw_ready);
     assert!(!w.busy());
     assert_eq!(got, direct);
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-    }
 }
 
 #[test]
@@ -642,6 +626,21 @@ fn headless_cli_runs_scripts_and_checks() {
         "{err}"
     );
     assert_eq!(out.matches("> step").count(), 1, "{out}");
+    // Issue 12 item 10: in JSON the failing outcome names its script line too.
+    let (code, out, _) = lcsd_bin(
+        &["explore", "--script", "-", "--json", "--checkpoint", &ck],
+        "step\nstpe 2\nstep\n",
+    );
+    assert_eq!(code, 1);
+    let last: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(last["ok"], false, "{out}");
+    assert_eq!(last["line"], 2, "{out}");
+    assert_eq!(last["at"], "-:2", "{out}");
+    let first: Value = serde_json::from_str(out.lines().nth(1).unwrap()).unwrap();
+    assert!(
+        first.get("line").is_none(),
+        "successful outcomes stay as they were: {first}"
+    );
     // Without a terminal, `explore` says how to run headless.
     let (code, _, err) = lcsd_bin(&["explore"], "");
     assert_eq!(code, 2);

@@ -47,18 +47,45 @@ pub fn explore(a: ExploreArgs) -> Result<ExitCode> {
                 eprintln!("{}", headless_hint());
                 return Ok(ExitCode::from(2));
             }
-            open_tui(pre)
+            open_tui(pre, Vec::new())
         }
     }
 }
 
+/// The commands that load the bundled sample data where [`lcsd::sample_data::locate`] found it,
+/// and, when it found nothing (or only part), the lines the explorer shows in its log: where it
+/// looked and how to load.
+pub fn sample_preload(
+    found: &Result<lcsd::sample_data::SampleData, lcsd::sample_data::NotFound>,
+) -> (Vec<String>, Vec<String>) {
+    match found {
+        Ok(s) => {
+            let pre = preload_lines(s.checkpoint.as_ref(), s.dataset.as_ref());
+            let mut notes = Vec::new();
+            if s.checkpoint.is_none() || s.dataset.is_none() {
+                notes.push(format!(
+                    "the sample data at {} is incomplete (no {}); `load checkpoint PATH` / `load data PATH`",
+                    s.dir.display(),
+                    if s.checkpoint.is_none() {
+                        lcsd::sample_data::CHECKPOINT
+                    } else {
+                        lcsd::sample_data::DATASET
+                    }
+                ));
+            }
+            (pre, notes)
+        }
+        Err(nf) => (Vec::new(), nf.lines()),
+    }
+}
+
 #[cfg(feature = "tui")]
-pub fn open_tui(pre: Vec<String>) -> Result<ExitCode> {
-    crate::tui::run(pre)
+pub fn open_tui(pre: Vec<String>, notes: Vec<String>) -> Result<ExitCode> {
+    crate::tui::run(pre, notes)
 }
 
 #[cfg(not(feature = "tui"))]
-pub fn open_tui(_pre: Vec<String>) -> Result<ExitCode> {
+pub fn open_tui(_pre: Vec<String>, _notes: Vec<String>) -> Result<ExitCode> {
     anyhow::bail!(
         "this lcsd was built without the terminal UI (feature `tui`); {}",
         headless_hint()
@@ -105,6 +132,17 @@ fn run_script(script: &str, pre: &[String], json: bool) -> Result<ExitCode> {
         let (lineno, line) = match item {
             Ok(l) => l,
             Err(e) => {
+                if json {
+                    let v = serde_json::json!({
+                        "command": null,
+                        "ok": false,
+                        "lines": [e.kind.to_string()],
+                        "data": null,
+                        "at": format!("{script}:{}", e.line),
+                        "line": e.line,
+                    });
+                    writeln!(out, "{v}")?;
+                }
                 eprintln!("error: {script}:{}: {}", e.line, e.kind);
                 return Ok(ExitCode::from(1));
             }
@@ -114,8 +152,21 @@ fn run_script(script: &str, pre: &[String], json: bool) -> Result<ExitCode> {
             continue;
         }
         let o = session.apply_line(line);
+        // Where a failing command came from: its script line (0 = a pre-load option).
+        let at = if lineno == 0 {
+            "option".to_string()
+        } else {
+            format!("{script}:{lineno}")
+        };
         if json {
-            writeln!(out, "{}", o.to_json())?;
+            let mut v = o.to_json();
+            if !o.is_ok() {
+                if let Some(m) = v.as_object_mut() {
+                    m.insert("at".into(), at.clone().into());
+                    m.insert("line".into(), lineno.into());
+                }
+            }
+            writeln!(out, "{v}")?;
         } else if o.is_ok() {
             writeln!(out, "> {}", o.command)?;
             for l in &o.lines {
@@ -126,11 +177,6 @@ fn run_script(script: &str, pre: &[String], json: bool) -> Result<ExitCode> {
         }
         out.flush()?;
         if !o.is_ok() {
-            let at = if lineno == 0 {
-                "option".to_string()
-            } else {
-                format!("{script}:{lineno}")
-            };
             eprintln!("error: {at}: {}", o.lines.join("; "));
             return Ok(ExitCode::from(1));
         }

@@ -4,7 +4,7 @@
 use crate::cli_explore::preload_lines;
 use anyhow::Result;
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -24,24 +24,28 @@ pub struct GuiArgs {
     pub exec: Vec<String>,
 }
 
-/// What the window loads first: the named checkpoint and data, else the bundled sample.
-pub fn startup_lines(a: &GuiArgs) -> Vec<String> {
-    let mut lines = if a.empty {
-        Vec::new()
+/// What the window loads first (the named checkpoint and data, else the bundled sample wherever
+/// [`lcsd::sample_data::locate`] finds it) and the notes its log starts with (where it looked
+/// when nothing was found).
+pub fn startup_lines(a: &GuiArgs) -> (Vec<String>, Vec<String>) {
+    let (mut lines, notes) = if a.empty {
+        (Vec::new(), Vec::new())
     } else if a.checkpoint.is_some() || a.data.is_some() {
-        preload_lines(a.checkpoint.as_ref(), a.data.as_ref())
+        (
+            preload_lines(a.checkpoint.as_ref(), a.data.as_ref()),
+            Vec::new(),
+        )
     } else {
-        let root = Path::new("sample_data");
-        let (c, d) = (root.join("ckpt-gotoseq"), root.join("gotoseq-100"));
-        preload_lines(c.exists().then_some(&c), d.exists().then_some(&d))
+        crate::cli_explore::sample_preload(&lcsd::sample_data::locate())
     };
     lines.extend(a.exec.iter().cloned());
-    lines
+    (lines, notes)
 }
 
 #[cfg(feature = "gui")]
 pub fn run(a: GuiArgs) -> Result<ExitCode> {
-    crate::gui::run(startup_lines(&a))
+    let (lines, notes) = startup_lines(&a);
+    crate::gui::run(lines, notes)
 }
 
 #[cfg(not(feature = "gui"))]

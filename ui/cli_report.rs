@@ -10,8 +10,7 @@ use lcsd::eval::{
 };
 use lcsd::report::input::{read_counts_json, read_matrix_json};
 use lcsd::report::{
-    codebook_png, curves_png, heatmap_png, normalise_matrix, run_curves, CodebookChart, Heatmap,
-    MatrixNorm,
+    codebook_png, curves_png, heatmap_png, normalise_matrix, CodebookChart, Heatmap, MatrixNorm,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -40,6 +39,11 @@ pub struct CurvesArgs {
     /// Figure title (default: "Training curves" and the runs' level).
     #[arg(long)]
     pub title: Option<String>,
+    /// Only these panels, by metric key, separated by commas (e.g. `mi_bits,mi_relative_bits`
+    /// for the MI curves): loss, ddpm, recon, codebook, commit, codes_used, perplexity, mi_bits,
+    /// mi_relative_bits. `report curves` only.
+    #[arg(long, value_name = "KEYS")]
+    pub panels: Option<String>,
 }
 
 /// Where the numbers come from: exactly one of these.
@@ -112,11 +116,13 @@ pub fn run(cmd: ReportCmd) -> Result<ExitCode> {
     }
 }
 
+/// Creates the output file's folder and removes the temporary files a killed report left there.
 fn ensure_parent(out: &Path) -> Result<()> {
     if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(d)
             .with_context(|| format!("creating the folder {}", d.display()))?;
     }
+    lcsd::tmpfile::sweep_stale(lcsd::tmpfile::parent(out));
     Ok(())
 }
 
@@ -137,7 +143,13 @@ fn run_level(dir: &Path) -> Option<String> {
 }
 
 fn curves(a: CurvesArgs) -> Result<ExitCode> {
-    let panels = run_curves(&a.runs)?;
+    let keys: Option<Vec<String>> = a.panels.as_ref().map(|p| {
+        p.split(',')
+            .map(|k| k.trim().to_string())
+            .filter(|k| !k.is_empty())
+            .collect()
+    });
+    let panels = lcsd::report::run_curves_of(&a.runs, keys.as_deref())?;
     let title = a.title.unwrap_or_else(|| {
         let levels: Vec<String> = a.runs.iter().filter_map(|d| run_level(d)).collect();
         match levels.first() {
@@ -566,10 +578,14 @@ fn codebook(a: CodebookArgs) -> Result<ExitCode> {
 }
 
 fn snapshots(a: CurvesArgs) -> Result<ExitCode> {
+    if a.panels.is_some() {
+        anyhow::bail!("--panels applies to `lcsd report curves`, not to `report snapshots`");
+    }
     let panels = lcsd::report::snapshots::snapshot_curves(&a.runs)?;
     let title = a
         .title
         .unwrap_or_else(|| "Success against training length".to_string());
+    ensure_parent(&a.out)?;
     curves_png(&a.out, &title, &panels)?;
     for (run, c) in a.runs.iter().zip(&panels[0].curves) {
         let pts: Vec<String> = c

@@ -126,44 +126,41 @@ fn main() -> ExitCode {
 /// to use the explorer headless and exits 0.
 fn main_job() -> Result<ExitCode> {
     use std::io::IsTerminal;
-    let root = std::path::Path::new("sample_data");
-    let ckpt = root.join("ckpt-gotoseq");
-    let data = root.join("gotoseq-100");
+    let sample = lcsd::sample_data::locate();
     let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
     if !tty || cfg!(not(feature = "tui")) {
         println!("lcsd: the explorer needs a terminal; without one, use its headless forms.");
         println!("{}", cli_explore::headless_hint());
-        if ckpt.exists() && data.exists() {
+        if let Ok(lcsd::sample_data::SampleData {
+            checkpoint: Some(c),
+            dataset: Some(d),
+            ..
+        }) = &sample
+        {
             println!(
                 "on the bundled sample: lcsd check --checkpoint {} --data {}",
-                ckpt.display(),
-                data.display()
+                c.display(),
+                d.display()
             );
         }
         println!("`lcsd --help` lists every command; `lcsd showcase` runs the BabyAI showcase.");
         return Ok(ExitCode::SUCCESS);
     }
-    let pre = cli_explore::preload_lines(
-        ckpt.exists().then_some(&ckpt),
-        data.exists().then_some(&data),
-    );
-    if pre.is_empty() {
-        eprintln!(
-            "note: sample_data/ not found in {}: the explorer starts empty (`load checkpoint PATH`)",
-            std::env::current_dir()?.display()
-        );
-    }
-    cli_explore::open_tui(pre)
+    let (pre, notes) = cli_explore::sample_preload(&sample);
+    cli_explore::open_tui(pre, notes)
 }
 
 /// `lcsd showcase`: our BabyAI bot on MiniGrid's recorded showcase episodes
 /// (`sample_data/snapshots`) and a summary of the bundled demonstration dataset.
 fn showcase() -> Result<ExitCode> {
-    let root = std::path::Path::new("sample_data");
-    if !root.join("snapshots").exists() {
+    let sample = lcsd::sample_data::locate().map_err(|e| anyhow::anyhow!(e.lines().join("\n")))?;
+    let root = sample.dir.as_path();
+    if sample.snapshots().is_none() || sample.dataset.is_none() {
         anyhow::bail!(
-            "sample_data/ not found in {}: run `lcsd` from the repository root, or see `lcsd --help`",
-            std::env::current_dir()?.display()
+            "{}: the sample data folder has no snapshots/ or {}/ (set {}=DIR to choose another)",
+            root.display(),
+            lcsd::sample_data::DATASET,
+            lcsd::sample_data::ENV
         );
     }
     let mut snaps: Vec<_> = std::fs::read_dir(root.join("snapshots"))?

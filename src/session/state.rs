@@ -492,6 +492,12 @@ impl Session {
         o
     }
 
+    /// Adds a note to the log that no command produced (for example what a front end found,
+    /// or did not find, when it started), so that it is read in the explorer's own window.
+    pub fn note(&mut self, title: &str, lines: Vec<String>) {
+        self.push_log(&Outcome::ok(title, lines, Value::Null));
+    }
+
     fn push_log(&mut self, o: &Outcome) {
         if self.log.len() == LOG_CAPACITY {
             self.log.pop_front();

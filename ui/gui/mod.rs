@@ -22,7 +22,7 @@ impl eframe::App for Window {
 
 /// Opens the explorer's window, runs `pre` (e.g. loading a checkpoint) and returns when the
 /// window is closed or `quit` is applied.
-pub fn run(pre: Vec<String>) -> Result<ExitCode> {
+pub fn run(pre: Vec<String>, notes: Vec<String>) -> Result<ExitCode> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("lcsd explorer")
@@ -36,7 +36,11 @@ pub fn run(pre: Vec<String>) -> Result<ExitCode> {
         options,
         Box::new(move |cc| {
             let ctx = cc.egui_ctx.clone();
-            let backend = Threaded::spawn(Session::new(), move || ctx.request_repaint());
+            let mut session = Session::new();
+            if !notes.is_empty() {
+                session.note("start-up", notes);
+            }
+            let backend = Threaded::spawn(session, move || ctx.request_repaint());
             let mut app = LcsdApp::new(Box::new(backend));
             for line in &pre {
                 app.submit(line);

@@ -68,8 +68,12 @@ fn release_signals() {
 
 /// Opens the explorer on the terminal, runs `pre` (e.g. loading a checkpoint) and returns when
 /// the user quits.
-pub fn run(pre: Vec<String>) -> Result<ExitCode> {
-    let mut app = App::new(Session::new());
+pub fn run(pre: Vec<String>, notes: Vec<String>) -> Result<ExitCode> {
+    let mut session = Session::new();
+    if !notes.is_empty() {
+        session.note("start-up", notes);
+    }
+    let mut app = App::new(session);
     for line in &pre {
         app.submit(line);
     }

@@ -289,3 +289,25 @@ fn typed_commands_match_the_headless_run() {
     let screen = render(&app, 160, 50);
     assert!(screen.contains("episode 0"), "{screen}");
 }
+
+/// Issue 12 item 1: started where no sample data is found, the explorer says so in its own
+/// window (the log), naming where it looked and how to load.
+#[test]
+fn startup_without_sample_data_says_where_it_looked_item1() {
+    let nowhere = tempfile::tempdir().unwrap();
+    let miss = lcsd::sample_data::locate_in(&[nowhere.path().join("sample_data")]).unwrap_err();
+    let (pre, notes) = crate::cli_explore::sample_preload(&Err(miss));
+    assert!(pre.is_empty());
+    let mut session = Session::new();
+    session.note("start-up", notes);
+    let app = App::new(session);
+    let screen = render(&app, 200, 50);
+    assert!(screen.contains("no sample data found"), "{screen}");
+    assert!(screen.contains("load checkpoint PATH"), "{screen}");
+    // With the repository's sample found, the same start-up loads both.
+    let found =
+        lcsd::sample_data::locate_in(&[Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data")]);
+    let (pre, notes) = crate::cli_explore::sample_preload(&found);
+    assert_eq!(pre.len(), 2, "{pre:?}");
+    assert!(notes.is_empty(), "{notes:?}");
+}
