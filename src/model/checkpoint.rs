@@ -11,7 +11,7 @@ use super::error::{ModelError, Result};
 use super::lcsd::Model;
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The `format` metadata value of our checkpoints.
 pub const CHECKPOINT_FORMAT: &str = "lcsd-model";
@@ -50,15 +50,11 @@ impl Model {
             "config".to_string(),
             serde_json::to_string(&self.cfg).map_err(|e| ck(path, e.to_string()))?,
         );
-        let tmp = tmp_path(path);
         let data: Vec<(&str, &Tensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-        safetensors::tensor::serialize_to_file(data, Some(meta), &tmp)
-            .map_err(|e| ck(&tmp, format!("writing: {e}")))?;
-        std::fs::rename(&tmp, path).map_err(|source| ModelError::Io {
-            path: path.to_path_buf(),
-            action: "renaming the temporary checkpoint into place",
-            source,
-        })?;
+        let mut bytes = safetensors::tensor::serialize(data, Some(meta))
+            .map_err(|e| ck(path, format!("serialising: {e}")))?;
+        canonical_header(&mut bytes).map_err(|m| ck(path, m))?;
+        crate::tmpfile::write_atomic(path, &bytes).map_err(|e| ck(path, e.to_string()))?;
         Ok(())
     }
 
@@ -141,13 +137,30 @@ impl Model {
     }
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    path.with_file_name(name)
+/// Rewrites a serialised safetensors file's JSON header with its keys in sorted order, in
+/// place. The safetensors crate writes the metadata from a `HashMap`, so two saves of the same
+/// model differed in the order of `format`, `version` and `config` (and so in their SHA-256);
+/// with sorted keys the same weights always give the same bytes. The header keeps its length
+/// (the same JSON, reordered), so the tensor offsets and the padding are unchanged.
+fn canonical_header(bytes: &mut [u8]) -> std::result::Result<(), String> {
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+        .ok_or("serialised checkpoint shorter than its header length")?;
+    let header = bytes
+        .get(8..8 + n)
+        .ok_or("serialised checkpoint shorter than its header")?;
+    // serde_json's map is ordered by key (no `preserve_order` feature), so this sorts.
+    let v: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| format!("serialised header: {e}"))?;
+    let sorted = serde_json::to_vec(&v).map_err(|e| format!("serialised header: {e}"))?;
+    if sorted.len() > n {
+        return Err("re-serialised header grew".into());
+    }
+    let dst = &mut bytes[8..8 + n];
+    dst[..sorted.len()].copy_from_slice(&sorted);
+    dst[sorted.len()..].fill(b' ');
+    Ok(())
 }
 
 /// The configuration and tensors of a checkpoint file.
@@ -157,10 +170,10 @@ pub fn read_checkpoint(path: &Path) -> Result<(ModelConfig, HashMap<String, Tens
         crate::limits::MAX_WEIGHT_FILE_BYTES,
         "MAX_WEIGHT_FILE_BYTES",
     )
-    .map_err(|source| ModelError::Io {
+    .map_err(|err| ModelError::Io {
         path: path.to_path_buf(),
         action: "reading the checkpoint",
-        source,
+        err,
     })?;
     crate::limits::check_safetensors_header(&bytes).map_err(|m| ck(path, m))?;
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| {

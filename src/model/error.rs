@@ -23,13 +23,13 @@ pub enum ModelError {
     #[error("checkpoint {}: {message}", .path.display())]
     Checkpoint { path: PathBuf, message: String },
 
-    /// An operating-system error.
-    #[error("{}: I/O error while {action}: {source}", .path.display())]
+    /// An operating-system error. (The I/O error is part of the message and not a `source`,
+    /// so that an error chain does not print it twice.)
+    #[error("{}: I/O error while {action}: {err}", .path.display())]
     Io {
         path: PathBuf,
         action: &'static str,
-        #[source]
-        source: std::io::Error,
+        err: std::io::Error,
     },
 
     /// A candle error (shape mismatches inside the model are bugs; please report them). Boxed:

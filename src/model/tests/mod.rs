@@ -833,3 +833,40 @@ fn oversized_configs_are_refused_before_allocation_item8() {
     };
     cfg.validate().unwrap();
 }
+
+/// Saving the same model gives the same bytes every time (the header's keys sorted; before,
+/// the metadata's order followed a `HashMap` and varied between saves), and the file loads.
+#[test]
+fn a_saved_checkpoint_is_byte_identical_every_time() -> R {
+    let dir = tempfile::tempdir().unwrap();
+    let model = Model::init(&tiny_config(Method::Lcsd), 5)?;
+    let mut first: Option<Vec<u8>> = None;
+    for i in 0..8 {
+        let path = dir.path().join(format!("m{i}.safetensors"));
+        model.save(&path)?;
+        let bytes = std::fs::read(&path).unwrap();
+        match &first {
+            None => first = Some(bytes),
+            Some(f) => assert!(f == &bytes, "save {i} differs from save 0"),
+        }
+        Model::load(&path)?;
+    }
+    let bytes = first.unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&bytes[8..8 + n]).unwrap();
+    let (f, v, c) = (
+        header.find("\"format\"").unwrap(),
+        header.find("\"version\"").unwrap(),
+        header.find("\"config\"").unwrap(),
+    );
+    assert!(c < f && f < v, "metadata keys sorted: {header:.200}");
+    assert_eq!(n % 8, 0, "header padded to 8 bytes");
+    // No temporary file is left beside the checkpoints.
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    Ok(())
+}
