@@ -744,7 +744,10 @@ pub fn run_curves_of(
                     .filter(|(_, v)| !log_y || *v > 0.0)
                     .collect(),
             })
-            .filter(|c| !c.points.is_empty())
+            // A series that is exactly 0 at every logged iteration is a part the method does
+            // not have (the reconstruction of a method without a decoder, the codebook figures
+            // of one without skills): left out, not drawn as a flat line that reads as collapse.
+            .filter(|c| !c.points.is_empty() && c.points.iter().any(|(_, v)| *v != 0.0))
             .collect();
         if !curves.is_empty() {
             panels.push(CurvePanel {
@@ -856,5 +859,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("has any of the keys recon"), "{e}");
+        // Issue 12 item 9: a method without skills logs its codebook figures as 0: that run's
+        // series is left out of those panels, while its real series stay.
+        let plain = dir.path().join("plain");
+        std::fs::create_dir_all(&plain).unwrap();
+        let log: String = (1..=20)
+            .map(|i| {
+                format!("{{\"iteration\":{i},\"loss\":{i}.5,\"mi_bits\":0.0,\"perplexity\":0.0}}\n")
+            })
+            .collect();
+        std::fs::write(plain.join("metrics.jsonl"), log).unwrap();
+        let both = run_curves(&[run.clone(), plain.clone()]).unwrap();
+        let names = |title: &str| -> Vec<usize> {
+            both.iter()
+                .filter(|p| p.title == title)
+                .map(|p| p.curves.len())
+                .collect()
+        };
+        assert_eq!(names("total loss"), [2]);
+        assert_eq!(names("MI(Z; X), soft assignment τ = 1"), [1]);
+        assert!(both.iter().all(|p| p.title != "codebook perplexity"));
     }
 }
