@@ -732,7 +732,7 @@ fn parse_line(line: &str) -> std::result::Result<Parsed, String> {
 /// The file is read one line at a time, each at most [`crate::limits::MAX_LINE_BYTES`]; a
 /// longer line (a corrupt file, a device) is refused naming the file, the line and the limit.
 pub fn read_results(path: &Path) -> Result<Results> {
-    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    use crate::limits::{read_line_bounded, LineRead, MAX_LINE_BYTES};
     let file = match std::fs::File::open(path) {
         Ok(f) => f,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Results::default()),
@@ -748,13 +748,12 @@ pub fn read_results(path: &Path) -> Result<Results> {
             LineRead::Eof => break,
             LineRead::Line { newline } => newline,
             LineRead::TooLong => {
-                let kind = LineErrorKind::TooLong {
-                    limit: MAX_LINE_BYTES,
-                    constant: "MAX_LINE_BYTES",
-                };
                 return Err(file_err(
                     path,
-                    format!("line {no}: {kind}: not a results file, or a corrupt one"),
+                    format!(
+                        "line {no}: {}",
+                        crate::limits::line_too_long("a results file")
+                    ),
                 ));
             }
         };
@@ -1258,7 +1257,7 @@ pub struct MetricsDigest {
 /// time; a line longer than [`crate::limits::MAX_LINE_BYTES`] is an error naming the file, the
 /// line and the limit.
 pub fn metrics_digest(path: &Path) -> Result<MetricsDigest> {
-    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    use crate::limits::{read_line_bounded, LineRead, MAX_LINE_BYTES};
     let mut d = MetricsDigest::default();
     let Ok(file) = std::fs::File::open(path) else {
         return Ok(d);
@@ -1272,13 +1271,12 @@ pub fn metrics_digest(path: &Path) -> Result<MetricsDigest> {
             Ok(LineRead::Line { .. }) => {}
             Ok(LineRead::Eof) | Err(_) => break,
             Ok(LineRead::TooLong) => {
-                let kind = LineErrorKind::TooLong {
-                    limit: MAX_LINE_BYTES,
-                    constant: "MAX_LINE_BYTES",
-                };
                 return Err(file_err(
                     path,
-                    format!("line {no}: {kind}: not a metrics log, or a corrupt one"),
+                    format!(
+                        "line {no}: {}",
+                        crate::limits::line_too_long("a metrics log")
+                    ),
                 ));
             }
         }

@@ -385,6 +385,16 @@ pub enum LineErrorKind {
     Io(io::Error),
 }
 
+/// What a JSONL reader says of a line over [`MAX_LINE_BYTES`]: the limit, its constant, and
+/// that the file is not `what` (for example "a metrics log") or a corrupt one.
+pub fn line_too_long(what: &str) -> String {
+    let kind = LineErrorKind::TooLong {
+        limit: MAX_LINE_BYTES,
+        constant: "MAX_LINE_BYTES",
+    };
+    format!("{kind}: not {what}, or a corrupt one")
+}
+
 /// One line of [`BoundedLines`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Line {

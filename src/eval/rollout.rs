@@ -874,7 +874,7 @@ pub fn write_outputs(dir: &Path, summary: &EvalSummary) -> Result<()> {
 /// records ([`crate::limits::MAX_EPISODES`]), so a corrupt file or a device (a symlink to
 /// `/dev/zero`) is refused after at most that much, not read without end.
 pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
-    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_EPISODES, MAX_LINE_BYTES};
+    use crate::limits::{read_line_bounded, LineRead, MAX_EPISODES, MAX_LINE_BYTES};
     let file =
         std::fs::File::open(path).map_err(EvalError::io(path, "reading the episodes file"))?;
     let mut reader = std::io::BufReader::new(file);
@@ -895,13 +895,9 @@ pub fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
             LineRead::Eof => break,
             LineRead::Line { newline } => newline,
             LineRead::TooLong => {
-                let kind = LineErrorKind::TooLong {
-                    limit: MAX_LINE_BYTES,
-                    constant: "MAX_LINE_BYTES",
-                };
                 return Err(corrupt(
                     no,
-                    format!("{kind}: not an episodes file, or a corrupt one"),
+                    crate::limits::line_too_long("an episodes file"),
                 ));
             }
         };

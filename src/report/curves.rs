@@ -565,7 +565,7 @@ type MetricsRow = (f64, serde_json::Map<String, serde_json::Value>);
 /// at most [`crate::limits::MAX_LINE_BYTES`] (a log of a million iterations reads; a corrupt
 /// line or a device without end is refused, naming the file, the line and the limit).
 fn read_metrics(path: &Path) -> Result<Vec<MetricsRow>, ReportError> {
-    use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+    use crate::limits::{read_line_bounded, LineRead, MAX_LINE_BYTES};
     let read_err = |err| ReportError::Read {
         path: path.to_path_buf(),
         err,
@@ -583,14 +583,7 @@ fn read_metrics(path: &Path) -> Result<Vec<MetricsRow>, ReportError> {
                 LineRead::Eof => break,
                 LineRead::Line { newline } => newline,
                 LineRead::TooLong => {
-                    let kind = LineErrorKind::TooLong {
-                        limit: MAX_LINE_BYTES,
-                        constant: "MAX_LINE_BYTES",
-                    };
-                    return Err(parse(
-                        no,
-                        format!("{kind}: not a metrics log, or a corrupt one"),
-                    ));
+                    return Err(parse(no, crate::limits::line_too_long("a metrics log")));
                 }
             };
         // A run still training may have half-written its last line.

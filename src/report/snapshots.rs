@@ -41,7 +41,7 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
     // Read one line at a time, each bounded (a long run's log is hundreds of MB); a missing or
     // unreadable log only leaves the times out, a line over the limit is refused.
     if let Ok(file) = std::fs::File::open(&log) {
-        use crate::limits::{read_line_bounded, LineErrorKind, LineRead, MAX_LINE_BYTES};
+        use crate::limits::{read_line_bounded, LineRead, MAX_LINE_BYTES};
         let mut reader = std::io::BufReader::new(file);
         let mut buf = Vec::new();
         // `elapsed_s` restarts from 0 when a run is resumed: add up the sittings.
@@ -51,13 +51,12 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
                 Ok(LineRead::Line { .. }) => {}
                 Ok(LineRead::Eof) | Err(_) => break,
                 Ok(LineRead::TooLong) => {
-                    let kind = LineErrorKind::TooLong {
-                        limit: MAX_LINE_BYTES,
-                        constant: "MAX_LINE_BYTES",
-                    };
                     return Err(parse_err(
                         &log,
-                        format!("line {no}: {kind}: not a metrics log, or a corrupt one"),
+                        format!(
+                            "line {no}: {}",
+                            crate::limits::line_too_long("a metrics log")
+                        ),
                     ));
                 }
             }
