@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::lcsd;
+use common::{eval_summary_json, lcsd};
 use lcsd::report::input::{read_counts_json, read_matrix_json};
 use lcsd::report::{
     codebook_dimensions, codebook_png, codebook_png_bytes, curves_dimensions, curves_png,
@@ -551,25 +551,7 @@ fn ragged_heatmap_inputs_are_errors_item1() {
     }
 
     // A summary: accepted as written, refused once its map is cut short.
-    let counts = vec![vec![3u64, 0], vec![1, 5], vec![0, 0]];
-    let per_code: Vec<u64> = counts.iter().map(|r| r.iter().sum()).collect();
-    let summary = serde_json::json!({
-        "format": lcsd::eval::rollout::SUMMARY_FORMAT,
-        "version": lcsd::eval::rollout::SUMMARY_VERSION,
-        "checkpoint": "run/ckpt", "method": "lcsd", "train_iteration": 10,
-        "level": "BabyAI-GoToSeq-v0", "trained_level": "BabyAI-GoToSeq-v0", "episodes": 2,
-        "seed": 0, "first_seed": 1_000_000_000u64, "seed_rule": "test",
-        "sampler": serde_json::to_value(lcsd::model::SamplerSpec::default()).unwrap(),
-        "sampler_name": "DDIM-10", "chunk": 1, "threads": 1, "successes": 1,
-        "success_rate": 0.5, "ci95": [0.1, 0.9],
-        "outcomes": {"success": 1, "failure": 1, "truncated": 0},
-        "mean_return": 0.5, "mean_steps": 3.0, "mean_steps_success": 3.0,
-        "codebook": serde_json::to_value(lcsd::eval::codebook_stats(&per_code)).unwrap(),
-        "skill_word_mi_bits": 0.5,
-        "skill_word_map": {"num_codes": 3, "words": ["red", "ball"], "counts": counts},
-        "stop_words": ["the"], "not_applicable": null, "elapsed_s": 1.0,
-        "episodes_per_s": 2.0, "steps_per_s": 6.0, "lcsd_version": "0",
-    });
+    let summary = eval_summary_json(|_| {});
     let write = |v: &serde_json::Value| {
         std::fs::write(dir.path().join("summary.json"), v.to_string()).unwrap()
     };

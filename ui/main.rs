@@ -169,13 +169,18 @@ fn showcase() -> Result<ExitCode> {
         .collect();
     snaps.sort();
     println!(
-        "== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes (sample_data/snapshots)"
+        "== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes ({})",
+        root.join("snapshots").display()
     );
     let code = cli_babyai::replay(&snaps, cli_babyai::Driver::Bot, false)?;
     println!();
-    println!("== the bundled demonstration dataset (sample_data/gotoseq-100)");
+    let dataset = root.join(lcsd::sample_data::DATASET);
+    println!(
+        "== the bundled demonstration dataset ({})",
+        dataset.display()
+    );
     cli_data::run(cli_data::DataCmd::Info {
-        dir: root.join("gotoseq-100"),
+        dir: dataset,
         json: false,
         no_verify: false,
     })?;
