@@ -4,15 +4,18 @@
 //! (`data`), and (in later modules) the model, trainer, evaluator and the explorer's session core.
 
 pub mod bench;
+pub mod checkpoint;
 pub mod data;
 pub mod env;
 pub mod eval;
 pub mod experiment;
+pub mod frontend;
 pub mod limits;
 pub mod model;
 pub mod report;
 pub mod sample_data;
 pub mod session;
+pub mod suggest;
 pub mod text;
 pub mod tmpfile;
 pub mod train;

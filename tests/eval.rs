@@ -482,9 +482,10 @@ fn summaries_written_before_caps_and_rephrasing_still_load() {
 
 #[test]
 fn rephrasing_changes_the_policy_input_not_the_mission() {
+    use lcsd::checkpoint::Checkpoint;
     use lcsd::env::babyai::{generate, Level};
     use lcsd::env::grid::Action;
-    use lcsd::eval::{evaluate_loaded, LoadedCheckpoint, Rephrase};
+    use lcsd::eval::{evaluate_loaded, Rephrase};
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path(), "lcsd");
     let table = dir.path().join("rephrase.txt");
@@ -494,7 +495,7 @@ fn rephrasing_changes_the_policy_input_not_the_mission() {
     )
     .unwrap();
     let rephrase = Rephrase::load(&table).unwrap();
-    let ck = LoadedCheckpoint::load(&run).unwrap();
+    let ck = Checkpoint::open(&run).unwrap();
     let level: Level = "GoToLocal".parse().unwrap();
     let mut opts = EvalOptions::new(&run, 40, 5);
     opts.level = Some(level);

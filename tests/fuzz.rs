@@ -39,10 +39,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, Once};
 use std::time::{Duration, Instant};
 
+use lcsd::checkpoint::Checkpoint;
 use lcsd::data::{Dataset, Manifest, SeedSet, TensorSpec};
 use lcsd::env::babyai::replay::{check_record, BotSource, RecordedActions};
 use lcsd::env::babyai::snapshot::read_records;
-use lcsd::eval::LoadedCheckpoint;
 use lcsd::model::{Method, Model};
 use lcsd::session::{self, Command, SamplerChoice, Session};
 use lcsd::train::{CheckpointMeta, TrainConfig};
@@ -1471,7 +1471,7 @@ fn fuzz_dataset_safetensors() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// 3. checkpoint.json (src/train/trainer.rs CheckpointMeta, src/eval/load.rs, src/session/state.rs)
+// 3. checkpoint.json (src/checkpoint/: CheckpointMeta::load, Checkpoint::open, the session's load)
 // ---------------------------------------------------------------------------------------------
 
 /// A checkpoint folder of the sample checkpoint's weights and the fuzzed `checkpoint.json`:
@@ -1502,7 +1502,7 @@ fn target_checkpoint(run: &Path, bytes: &[u8]) -> Verdict {
         Ok(()) => "weights verified".into(),
         Err(e) => format!("! {}", first_line(e)),
     });
-    features.push(match LoadedCheckpoint::load(run) {
+    features.push(match Checkpoint::open(run) {
         Ok(c) => format!("eval load ok ({})", c.meta.method),
         Err(e) => format!("! eval load: {}", first_line(e)),
     });
@@ -1993,7 +1993,7 @@ fn fuzz_session_script() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// 6. The HTTP server of `lcsd serve` (ui/cli_serve.rs), end to end through the binary
+// 6. The HTTP server of `lcsd serve` (ui/cli/serve.rs), end to end through the binary
 // ---------------------------------------------------------------------------------------------
 
 /// A file beside the served folders: its content must never be sent.

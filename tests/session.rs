@@ -97,7 +97,7 @@ fn every_command_works_on_a_real_checkpoint() {
     assert_eq!(v.frame_index, 3);
     let d = ok(&mut s, "run");
     assert_ne!(d["status"], "running");
-    assert!(s.rollout().status.is_done());
+    assert!(s.rollout().outcome.is_some());
     fails(&mut s, "step", "the episode has ended");
     let d = ok(&mut s, "skills");
     assert_eq!(

@@ -608,7 +608,7 @@ fn write_json(path: &Path, v: &serde_json::Value) {
 /// checkpoint.json without hashes (and the bundled sample checkpoint) still loads.
 #[test]
 fn corrupt_weights_are_refused_item6() {
-    use lcsd::eval::LoadedCheckpoint;
+    use lcsd::checkpoint::Checkpoint;
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path(), 20);
     let r = dir.path().join("run");
@@ -628,7 +628,7 @@ fn corrupt_weights_are_refused_item6() {
         let f = lcsd::train::WeightFile::of(&ckpt, w["name"].as_str().unwrap()).unwrap();
         assert_eq!(serde_json::to_value(&f).unwrap(), *w);
     }
-    LoadedCheckpoint::load(&r).unwrap();
+    Checkpoint::open(&r).unwrap();
     let model_path = ckpt.join("model.safetensors");
     let healthy = std::fs::read(&model_path).unwrap();
 
@@ -637,9 +637,7 @@ fn corrupt_weights_are_refused_item6() {
     let mut flipped = healthy.clone();
     flipped[8 + header + 3] ^= 0x40;
     std::fs::write(&model_path, &flipped).unwrap();
-    let e = LoadedCheckpoint::load(&r)
-        .err()
-        .expect("flipped bit loaded");
+    let e = Checkpoint::open(&r).err().expect("flipped bit loaded");
     let msg = e.to_string();
     assert!(
         msg.contains("model.safetensors is ")
@@ -682,7 +680,7 @@ fn corrupt_weights_are_refused_item6() {
             m.as_object_mut().unwrap().remove("weights");
             write_json(&meta_path, &m);
         }
-        let e = LoadedCheckpoint::load(&r).err().expect("NaN weight loaded");
+        let e = Checkpoint::open(&r).err().expect("NaN weight loaded");
         let msg = e.to_string();
         assert!(
             msg.contains("tensor `skill.encoder.0.weight`")
@@ -699,7 +697,7 @@ fn corrupt_weights_are_refused_item6() {
     let mut m = healthy_meta.clone();
     m.as_object_mut().unwrap().remove("weights");
     write_json(&meta_path, &m);
-    LoadedCheckpoint::load(&r).unwrap();
+    Checkpoint::open(&r).unwrap();
     let s = run(&data, &r, cfg(Method::Lcsd, 4), true).unwrap();
     assert_eq!(s.iterations, 4);
     assert!(read_json(&meta_path)["weights"].is_array());
@@ -713,13 +711,13 @@ fn corrupt_weights_are_refused_item6() {
     let w = &read_json(&snap.join("checkpoint.json"))["weights"];
     assert_eq!(w.as_array().unwrap().len(), 1);
     assert_eq!(w[0]["name"], "model.safetensors");
-    LoadedCheckpoint::load(&snap).unwrap();
+    Checkpoint::open(&snap).unwrap();
 
     // The bundled sample checkpoint records its weights' hash, and it matches.
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
     let w = &read_json(&sample.join("checkpoint.json"))["weights"];
     assert_eq!(w[0]["name"], "model.safetensors");
-    LoadedCheckpoint::load(&sample).unwrap();
+    Checkpoint::open(&sample).unwrap();
 }
 
 /// Issue 10 item 12: an observation outside the MiniGrid encoding (value 255) is refused before

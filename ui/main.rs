@@ -2,16 +2,7 @@
 //! generation, dataset summaries and benchmarks. Every subcommand prints what it did and exits
 //! non-zero on failure with a message naming the file and the problem.
 
-mod cli_babyai;
-mod cli_bench;
-mod cli_data;
-mod cli_eval;
-mod cli_experiment;
-mod cli_explore;
-mod cli_gui;
-mod cli_report;
-mod cli_serve;
-mod cli_train;
+mod cli;
 #[cfg(feature = "gui")]
 mod gui;
 #[cfg(feature = "tui")]
@@ -38,38 +29,38 @@ enum Cmd {
     /// BabyAI tools: replay snapshot records against our port, write records, list levels.
     Babyai {
         #[command(subcommand)]
-        cmd: cli_babyai::BabyaiCmd,
+        cmd: cli::babyai::BabyaiCmd,
     },
     /// Generate expert demonstrations with the BabyAI bot (all cores, deterministic per seed).
-    Gen(cli_data::GenArgs),
+    Gen(cli::data::GenArgs),
     /// Datasets: summaries.
     Data {
         #[command(subcommand)]
-        cmd: cli_data::DataCmd,
+        cmd: cli::data::DataCmd,
     },
     /// Train a method (lcsd, lang-diffusion, diffusion-lisa, ...) on a dataset.
-    Train(cli_train::TrainArgs),
+    Train(cli::train::TrainArgs),
     /// Evaluate a checkpoint: rollouts on held-out level seeds (all cores, deterministic per
     /// seed), success rate with a 95% Wilson interval, codebook usage, the skill-word map and MI.
-    Eval(cli_eval::EvalArgs),
+    Eval(cli::eval::EvalArgs),
     /// Skill statistics and language retrieval of a checkpoint on a dataset (no rollouts), or of
     /// a finished evaluation's episodes.
-    Stats(cli_eval::StatsArgs),
+    Stats(cli::eval::StatsArgs),
     /// The paper's BabyAI table on our implementation: demonstrations, training runs over several
     /// seeds, evaluations, held-out retrieval and a Markdown table beside the paper's numbers.
-    Experiment(cli_experiment::ExperimentArgs),
+    Experiment(cli::experiment::ExperimentArgs),
     /// The explorer: a terminal UI on a checkpoint and a dataset, or `--script FILE` to run its
     /// commands headless (`lcsd explore --script - <<< help` lists them).
-    Explore(cli_explore::ExploreArgs),
+    Explore(cli::explore::ExploreArgs),
     /// A CI gate on a checkpoint: codebook usage, reconstruction, retrieval and success against
     /// thresholds; one PASS/FAIL line per check, non-zero exit when any fails.
-    Check(cli_explore::CheckArgs),
+    Check(cli::explore::CheckArgs),
     /// The explorer in a desktop window (egui): the same session and commands as the terminal UI,
     /// with plots, the heatmap and scrubbers. Opens the bundled sample data by default.
-    Gui(cli_gui::GuiArgs),
+    Gui(cli::gui::GuiArgs),
     /// Serve the web explorer (the GUI built for the browser by tools/build_web.sh) and the
     /// sample data on localhost.
-    Serve(cli_serve::ServeArgs),
+    Serve(cli::serve::ServeArgs),
     /// The former main job: our BabyAI bot on MiniGrid's recorded showcase episodes and a summary
     /// of the bundled dataset.
     Showcase,
@@ -77,12 +68,12 @@ enum Cmd {
     /// usage chart.
     Report {
         #[command(subcommand)]
-        cmd: cli_report::ReportCmd,
+        cmd: cli::report::ReportCmd,
     },
     /// Benchmarks, printed as JSON.
     Bench {
         #[command(subcommand)]
-        cmd: cli_bench::BenchCmd,
+        cmd: cli::bench::BenchCmd,
     },
 }
 
@@ -96,19 +87,19 @@ fn main() -> ExitCode {
     }
     let cli = Cli::parse();
     let res: Result<ExitCode> = match cli.cmd {
-        Some(Cmd::Babyai { cmd }) => cli_babyai::run(cmd),
-        Some(Cmd::Gen(a)) => cli_data::gen(a),
-        Some(Cmd::Data { cmd }) => cli_data::run(cmd),
-        Some(Cmd::Bench { cmd }) => cli_bench::run(cmd),
-        Some(Cmd::Report { cmd }) => cli_report::run(cmd),
-        Some(Cmd::Train(a)) => cli_train::run(a),
-        Some(Cmd::Eval(a)) => cli_eval::eval(a),
-        Some(Cmd::Stats(a)) => cli_eval::stats(a),
-        Some(Cmd::Experiment(a)) => cli_experiment::run(a),
-        Some(Cmd::Explore(a)) => cli_explore::explore(a),
-        Some(Cmd::Check(a)) => cli_explore::check(a),
-        Some(Cmd::Gui(a)) => cli_gui::run(a),
-        Some(Cmd::Serve(a)) => cli_serve::run(a),
+        Some(Cmd::Babyai { cmd }) => cli::babyai::run(cmd),
+        Some(Cmd::Gen(a)) => cli::data::gen(a),
+        Some(Cmd::Data { cmd }) => cli::data::run(cmd),
+        Some(Cmd::Bench { cmd }) => cli::bench::run(cmd),
+        Some(Cmd::Report { cmd }) => cli::report::run(cmd),
+        Some(Cmd::Train(a)) => cli::train::run(a),
+        Some(Cmd::Eval(a)) => cli::eval::eval(a),
+        Some(Cmd::Stats(a)) => cli::eval::stats(a),
+        Some(Cmd::Experiment(a)) => cli::experiment::run(a),
+        Some(Cmd::Explore(a)) => cli::explore::explore(a),
+        Some(Cmd::Check(a)) => cli::explore::check(a),
+        Some(Cmd::Gui(a)) => cli::gui::run(a),
+        Some(Cmd::Serve(a)) => cli::serve::run(a),
         Some(Cmd::Showcase) => showcase(),
         None => main_job(),
     };
@@ -130,7 +121,7 @@ fn main_job() -> Result<ExitCode> {
     let tty = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
     if !tty || cfg!(not(feature = "tui")) {
         println!("lcsd: the explorer needs a terminal; without one, use its headless forms.");
-        println!("{}", cli_explore::headless_hint());
+        println!("{}", cli::explore::headless_hint());
         if let Ok(lcsd::sample_data::SampleData {
             checkpoint: Some(c),
             dataset: Some(d),
@@ -146,8 +137,8 @@ fn main_job() -> Result<ExitCode> {
         println!("`lcsd --help` lists every command; `lcsd showcase` runs the BabyAI showcase.");
         return Ok(ExitCode::SUCCESS);
     }
-    let (pre, notes) = cli_explore::sample_preload(&sample);
-    cli_explore::open_tui(pre, notes)
+    let (pre, notes) = cli::explore::sample_preload(&sample);
+    cli::explore::open_tui(pre, notes)
 }
 
 /// `lcsd showcase`: our BabyAI bot on MiniGrid's recorded showcase episodes
@@ -172,14 +163,14 @@ fn showcase() -> Result<ExitCode> {
         "== lcsd: our BabyAI bot on MiniGrid's recorded showcase episodes ({})",
         root.join("snapshots").display()
     );
-    let code = cli_babyai::replay(&snaps, cli_babyai::Driver::Bot, false)?;
+    let code = cli::babyai::replay(&snaps, cli::babyai::Driver::Bot, false)?;
     println!();
     let dataset = root.join(lcsd::sample_data::DATASET);
     println!(
         "== the bundled demonstration dataset ({})",
         dataset.display()
     );
-    cli_data::run(cli_data::DataCmd::Info {
+    cli::data::run(cli::data::DataCmd::Info {
         dir: dataset,
         json: false,
         no_verify: false,

@@ -246,7 +246,8 @@ pub enum DataError {
         path: PathBuf,
     },
 
-    /// Generation settings that cannot be carried out (a seed range past `u64::MAX`).
+    /// Generation settings that cannot be carried out (a seed range past `u64::MAX`, worker
+    /// threads that cannot start).
     #[error("{reason}")]
     InvalidSettings {
         /// What is wrong, naming the settings.

@@ -5,6 +5,7 @@
 //! order, so the dataset is the same whatever the number of threads.
 
 use super::episode::Episode;
+use super::error::DataError;
 use crate::env::babyai::bot::{solve_with_bot, Bot};
 use crate::env::babyai::{generate, Level};
 use rayon::prelude::*;
@@ -22,13 +23,14 @@ pub struct GenConfig {
 }
 
 impl GenConfig {
-    /// The end (exclusive) of the seed range, `seed + episodes`; an error naming both when that
-    /// is past `u64::MAX` (the seeds would wrap around to 0).
-    pub fn seed_end(&self) -> Result<u64, super::error::DataError> {
+    /// The end (exclusive) of the seed range, `seed + episodes`; an error naming both (as the
+    /// `--seed` and `--episodes` of `lcsd gen`) when that is past `u64::MAX` (the seeds would
+    /// wrap around to 0).
+    pub fn seed_end(&self) -> Result<u64, DataError> {
         self.seed.checked_add(self.episodes).ok_or_else(|| {
-            super::error::DataError::InvalidSettings {
+            DataError::InvalidSettings {
                 reason: format!(
-                    "seed {} + episodes {} is past the largest seed {} (the seeds would wrap around to 0); choose a smaller seed or fewer episodes",
+                    "--seed {} + --episodes {} is past the largest level seed {} (the seeds would wrap around to 0); choose a smaller --seed or fewer --episodes",
                     self.seed,
                     self.episodes,
                     u64::MAX
@@ -84,19 +86,25 @@ pub fn demo_episode(level: Level, seed: u64, bot: &mut Bot) -> Result<Episode, S
 }
 
 /// Runs the bot on seeds `seed .. seed + episodes` in parallel; `on_done` is called once per
-/// finished seed (for progress bars).
+/// finished seed (for progress bars). A seed range past `u64::MAX` is refused before any episode
+/// runs ([`GenConfig::seed_end`]), as is a thread pool that cannot start.
 pub fn generate_demos(
     cfg: &GenConfig,
     on_done: &(dyn Fn() + Sync),
-) -> Result<GenOutput, rayon::ThreadPoolBuildError> {
+) -> Result<GenOutput, DataError> {
+    cfg.seed_end()?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads)
-        .build()?;
+        .build()
+        .map_err(|e| DataError::InvalidSettings {
+            reason: format!(
+                "--threads {}: cannot start the worker threads: {e}",
+                cfg.threads
+            ),
+        })?;
     let level = cfg.level;
-    // A range past u64::MAX is refused by `write_bot_dataset`; here it only stops at the end.
-    let episodes = cfg.episodes.min(u64::MAX - cfg.seed);
     let results: Vec<Result<Episode, FailedSeed>> = pool.install(|| {
-        (0..episodes)
+        (0..cfg.episodes)
             .into_par_iter()
             .map_init(
                 || None::<Bot>,
@@ -148,7 +156,7 @@ pub fn write_bot_dataset(
     out: &std::path::Path,
     overwrite: bool,
     on_done: &(dyn Fn() + Sync),
-) -> Result<BotDatasetSummary, super::error::DataError> {
+) -> Result<BotDatasetSummary, DataError> {
     use super::format::{DatasetMeta, DatasetWriter};
     let threads = if cfg.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -164,25 +172,22 @@ pub fn write_bot_dataset(
         "MAX_EPISODES",
     )
     .and_then(|()| crate::limits::check_threads("threads", cfg.threads))
-    .map_err(|e| super::error::DataError::InvalidSettings {
+    .map_err(|e| DataError::InvalidSettings {
         reason: e.to_string(),
     })?;
     let mut meta = DatasetMeta::new(cfg.level.gym_id(), "expert-bot");
     let p = &meta.eval_seed_policy;
     if cfg.episodes > 0 && cfg.seed < p.end && p.start < end {
-        return Err(super::error::DataError::SeedOverlap {
+        return Err(DataError::SeedOverlap {
             path: out.to_path_buf(),
             seed: cfg.seed.max(p.start),
             start: p.start,
             end: p.end,
         });
     }
-    crate::tmpfile::check_writable_dir(out)
-        .map_err(|e| super::error::DataError::io(&e.path, e.action, e.err))?;
+    crate::tmpfile::check_writable_dir(out).map_err(|e| DataError::io(&e.path, e.action, e.err))?;
     let t0 = std::time::Instant::now();
-    let gen = generate_demos(cfg, on_done).map_err(|e| {
-        super::error::DataError::io(out, "starting worker threads", std::io::Error::other(e))
-    })?;
+    let gen = generate_demos(cfg, on_done)?;
     let generation_seconds = t0.elapsed().as_secs_f64();
     let steps: usize = gen.episodes.iter().map(|e| e.actions.len()).sum();
     let (first, last) = (cfg.seed, end);

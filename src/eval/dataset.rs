@@ -4,10 +4,10 @@
 //! instruction among the dataset's distinct instructions).
 
 use super::error::{EvalError, Result};
-use super::load::{check_babyai_spaces, LoadedCheckpoint};
 use super::stats::{
     codebook_stats, count_codes, retrieval, CodebookStats, Retrieval, SkillWordMap, StopWords,
 };
+use crate::checkpoint::{check_babyai_spaces, Checkpoint};
 use crate::data::Dataset;
 use crate::model::{Policy, SkillId};
 use crate::text::EmbeddingCache;
@@ -40,7 +40,7 @@ fn check_dataset(policy: &Policy, cache: &EmbeddingCache, dataset: &Dataset) -> 
             cache.dim()
         )));
     }
-    check_babyai_spaces(&policy.cfg, Path::new("the checkpoint"), dataset.level())?;
+    check_babyai_spaces(&policy.cfg, Path::new("the checkpoint"))?;
     crate::model::obs::check_dataset_observations(dataset).map_err(EvalError::Mismatch)
 }
 
@@ -203,7 +203,7 @@ pub fn dataset_report(
     data: &Path,
     stop: Option<StopWords>,
 ) -> Result<DatasetReport> {
-    let ck = LoadedCheckpoint::load(checkpoint)?;
+    let ck = Checkpoint::open(checkpoint)?;
     let ds = Dataset::open(data)?;
     let policy = &ck.policy;
     let stop = stop.unwrap_or_else(|| StopWords::for_level(ds.level()));

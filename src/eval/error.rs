@@ -1,10 +1,10 @@
 //! The evaluator's error type: every way an evaluation, a statistic or an evaluation file can go
 //! wrong, with the file, the line or the value concerned.
 
+use crate::checkpoint::CheckpointError;
 use crate::data::DataError;
 use crate::model::ModelError;
 use crate::text::TextError;
-use crate::train::TrainError;
 use std::path::PathBuf;
 
 /// Everything that can go wrong in `eval`.
@@ -66,9 +66,9 @@ pub enum EvalError {
         err: std::io::Error,
     },
 
-    /// Loading the checkpoint or its text encoder failed.
+    /// Opening the checkpoint failed (see [`crate::checkpoint::Checkpoint::open`]).
     #[error(transparent)]
-    Train(Box<TrainError>),
+    Checkpoint(Box<CheckpointError>),
 
     /// The model layer failed (checkpoint file, inference).
     #[error(transparent)]
@@ -83,9 +83,9 @@ pub enum EvalError {
     Text(Box<TextError>),
 }
 
-impl From<TrainError> for EvalError {
-    fn from(e: TrainError) -> Self {
-        EvalError::Train(Box::new(e))
+impl From<CheckpointError> for EvalError {
+    fn from(e: CheckpointError) -> Self {
+        EvalError::Checkpoint(Box::new(e))
     }
 }
 
@@ -145,8 +145,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let missing = dir.path().join("missing");
         let cases = [
-            crate::eval::rollout::read_episodes(&missing.join("episodes.jsonl")).unwrap_err(),
-            crate::eval::rollout::read_summary(&missing.join("summary.json")).unwrap_err(),
+            crate::eval::records::read_episodes(&missing.join("episodes.jsonl")).unwrap_err(),
+            crate::eval::records::read_summary(&missing.join("summary.json")).unwrap_err(),
             crate::eval::Rephrase::load(&missing.join("r.txt")).unwrap_err(),
             EvalError::from(crate::data::Dataset::open(&missing).err().unwrap()),
             EvalError::from(crate::data::DataError::io(
@@ -166,7 +166,7 @@ mod tests {
         }
         let file = dir.path().join("file");
         std::fs::write(&file, "x").unwrap();
-        let e = crate::eval::rollout::prepare_output(&file.join("eval")).unwrap_err();
+        let e = crate::eval::records::prepare_output(&file.join("eval")).unwrap_err();
         let text = printed(e);
         assert_eq!(text.matches("(os error").count(), 1, "{text}");
     }

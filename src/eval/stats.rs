@@ -7,6 +7,7 @@
 
 use super::error::{EvalError, Result};
 use crate::model::SkillId;
+use crate::text::cosine64;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeSet, HashMap};
 use std::str::FromStr;
@@ -503,20 +504,6 @@ fn check_rows(what: &'static str, rows: &[Vec<f32>], dim: usize) -> Result<()> {
         }
     }
     Ok(())
-}
-
-fn cosine64(a: &[f32], b: &[f32]) -> f64 {
-    let (mut dot, mut na, mut nb) = (0f64, 0f64, 0f64);
-    for (&x, &y) in a.iter().zip(b) {
-        dot += x as f64 * y as f64;
-        na += x as f64 * x as f64;
-        nb += y as f64 * y as f64;
-    }
-    if na == 0.0 || nb == 0.0 {
-        0.0
-    } else {
-        dot / (na.sqrt() * nb.sqrt())
-    }
 }
 
 /// Scores reconstructions `recon[i]` against `candidates[truth[i]]`: MSE, cosine, and the rank of

@@ -19,7 +19,9 @@
 //! 5. [`lcsd`]: the [`Model`] (its parts, the loss `L = α L_skill + γ L_ddpm` on candle, the fused
 //!    training step, the codebook's bookkeeping), which builds that snapshot.
 //! 6. [`policy`]: the inference [`Policy`], taken from a model by [`Model::policy`].
-//! 7. [`checkpoint`]: saving and loading a model.
+//!
+//! Saving and loading a model (`Model::save`, `Model::load`) belong to the checkpoint format,
+//! in [`crate::checkpoint`].
 //!
 //! This file only declares and re-exports: every type keeps its short path (`lcsd::model::Model`,
 //! `lcsd::model::Batch`, ...).
@@ -31,7 +33,6 @@
 
 pub mod act;
 pub mod batch;
-pub mod checkpoint;
 pub mod codebook;
 pub mod config;
 pub mod diffusion;

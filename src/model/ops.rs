@@ -122,10 +122,12 @@ mod x86 {
     }
 }
 
+/// Whether the CPU runs the AVX2+FMA kernels (of this file and of `optim`): the one CPU-feature
+/// check of the float kernels.
 #[inline]
 // Only called on x86_64 (the web build is wasm32).
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-fn has_avx2_fma() -> bool {
+pub(crate) fn has_avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")

@@ -15,6 +15,8 @@
 //! by parameter name) round-trips through safetensors for `--resume`.
 
 use super::error::{ModelError, Result};
+#[cfg(target_arch = "x86_64")]
+use super::ops::has_avx2_fma;
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, Device, InplaceOp1, Layout, Storage, Tensor, Var};
 
@@ -130,19 +132,6 @@ unsafe fn adamw2_avx2(
     c: Coefs,
 ) {
     adamw2_generic(p, g0, g1, m, v, c)
-}
-
-// Only called on x86_64 (the web build is wasm32).
-#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-fn has_avx2_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
 }
 
 /// The update with the gradient `Σ parts`.

@@ -6,9 +6,86 @@ use super::render::{
     draw_err, fmt_tick, ink_on, max_width, nice_ticks, text, text_up, text_width, viridis,
     write_atomic, Align, Area, Canvas, GREY, INK,
 };
-use super::{Heatmap, ReportError};
+use super::{normalise_matrix, Heatmap, MatrixNorm, ReportError};
+use crate::eval::{MapNorm, SkillWordMap};
 use plotters::prelude::*;
 use std::path::Path;
+
+impl From<MapNorm> for MatrixNorm {
+    fn from(n: MapNorm) -> MatrixNorm {
+        match n {
+            MapNorm::Raw => MatrixNorm::Raw,
+            MapNorm::PerCode => MatrixNorm::PerRow,
+            MapNorm::PerWord => MatrixNorm::PerCol,
+        }
+    }
+}
+
+impl Heatmap {
+    /// The skill-word map's figure (the one place it is assembled): rows are the codes
+    /// (`rows`, e.g. `z0`, `z1`, ...), columns the words, the values `counts[code][word]`
+    /// normalised as `norm` says, the colour bar labelled for it.
+    pub fn skill_words(
+        title: impl Into<String>,
+        rows: Vec<String>,
+        words: Vec<String>,
+        counts: &[Vec<f64>],
+        norm: MatrixNorm,
+    ) -> Heatmap {
+        Heatmap {
+            title: title.into(),
+            row_label: "skill code".into(),
+            col_label: "instruction word".into(),
+            rows,
+            cols: words,
+            values: normalise_matrix(counts, norm),
+            value_label: norm.value_label().into(),
+        }
+    }
+
+    /// [`Heatmap::skill_words`] of an evaluated map: a row `z{k}` per code of the codebook.
+    pub fn of_map(title: impl Into<String>, map: &SkillWordMap, norm: MapNorm) -> Heatmap {
+        let counts: Vec<Vec<f64>> = map
+            .counts
+            .iter()
+            .map(|r| r.iter().map(|&c| c as f64).collect())
+            .collect();
+        let rows = (0..map.num_codes).map(|k| format!("z{k}")).collect();
+        Heatmap::skill_words(title, rows, map.words.clone(), &counts, norm.into())
+    }
+
+    /// Keeps the rows `rows` and the columns `cols` (indices, in the order given), e.g. the
+    /// codes ever selected and the most frequent words. Select after normalising, so that
+    /// P(code | word) still sums over all codes.
+    pub fn select(mut self, rows: &[usize], cols: &[usize]) -> Heatmap {
+        let rows: Vec<usize> = rows
+            .iter()
+            .copied()
+            .filter(|&i| i < self.rows.len().min(self.values.len()))
+            .collect();
+        let cols: Vec<usize> = cols
+            .iter()
+            .copied()
+            .filter(|&j| j < self.cols.len())
+            .collect();
+        let pick = |labels: &[String], keep: &[usize]| -> Vec<String> {
+            keep.iter().map(|&i| labels[i].clone()).collect()
+        };
+        let values = rows
+            .iter()
+            .map(|&i| {
+                let r = &self.values[i];
+                cols.iter()
+                    .map(|&j| r.get(j).copied().unwrap_or(0.0))
+                    .collect()
+            })
+            .collect();
+        self.rows = pick(&self.rows, &rows);
+        self.cols = pick(&self.cols, &cols);
+        self.values = values;
+        self
+    }
+}
 
 const MARGIN: i32 = 28;
 const TITLE: f64 = 24.0;
@@ -383,4 +460,48 @@ fn draw(root: &Area<'_>, h: &Heatmap, l: &Layout) -> Result<(), ReportError> {
         Align::Center,
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map() -> SkillWordMap {
+        SkillWordMap {
+            num_codes: 3,
+            words: vec!["red".into(), "ball".into()],
+            counts: vec![vec![3, 1], vec![0, 0], vec![1, 3]],
+            skipped: 0,
+        }
+    }
+
+    #[test]
+    fn a_map_becomes_one_heatmap_per_normalisation_item4() {
+        let m = map();
+        for norm in MapNorm::ALL {
+            let h = Heatmap::of_map("t", &m, norm);
+            assert_eq!(h.rows, ["z0", "z1", "z2"]);
+            assert_eq!(h.cols, m.words);
+            assert_eq!(h.values, m.normalised(norm), "{norm:?}");
+            assert_eq!(h.value_label, MatrixNorm::from(norm).value_label());
+            assert_eq!(
+                (h.row_label.as_str(), h.col_label.as_str()),
+                ("skill code", "instruction word")
+            );
+        }
+        let h = Heatmap::of_map("t", &m, MapNorm::PerWord);
+        assert_eq!(h.values[0], [0.75, 0.25]);
+    }
+
+    #[test]
+    fn select_keeps_the_rows_and_columns_named_item4() {
+        let h = Heatmap::of_map("t", &map(), MapNorm::PerWord).select(&[0, 2, 7], &[1]);
+        assert_eq!(h.rows, ["z0", "z2"], "an index past the end is skipped");
+        assert_eq!(h.cols, ["ball"]);
+        assert_eq!(
+            h.values,
+            [[0.25], [0.75]],
+            "normalised over all codes first"
+        );
+    }
 }

@@ -28,6 +28,7 @@
 
 mod codebook;
 mod curves;
+mod glyphs;
 mod heatmap;
 pub mod input;
 mod render;

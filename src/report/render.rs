@@ -1,7 +1,9 @@
 //! Shared drawing machinery for the report figures: the embedded font, an RGB canvas that becomes
 //! PNG bytes, atomic file writes, text placement, the colour map, axis ticks and number formats.
 
+use super::glyphs::GlyphBackend;
 use super::ReportError;
+use crate::frontend::style::{self, Rgb};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -10,18 +12,13 @@ use std::path::Path;
 #[cfg(not(target_arch = "wasm32"))]
 use std::sync::OnceLock;
 
-/// DejaVu Sans (Bitstream Vera licence, `assets/fonts/LICENSE-DejaVu.txt`), embedded so that
-/// figures render the same on every machine without system fonts.
-#[cfg(not(target_arch = "wasm32"))]
-static FONT_REGULAR: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-#[cfg(not(target_arch = "wasm32"))]
-static FONT_BOLD: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-Bold.ttf");
-
 /// The family name the embedded font is registered under (plotters' own default family, so
 /// chart meshes that do not name a font use it too).
 pub(crate) const FAMILY: &str = "sans-serif";
 
-/// Registers the embedded fonts with plotters once per process.
+/// Registers the embedded fonts (DejaVu Sans, Bitstream Vera licence,
+/// `assets/fonts/LICENSE-DejaVu.txt`; see [`super::glyphs`], which draws all text) with plotters
+/// once per process, for the size queries plotters makes itself.
 pub(crate) fn ensure_fonts() -> Result<(), ReportError> {
     // plotters built for the web draws text through the browser and has no font registry: the
     // web explorer does not draw PNG figures.
@@ -33,9 +30,13 @@ pub(crate) fn ensure_fonts() -> Result<(), ReportError> {
     {
         static DONE: OnceLock<Result<(), String>> = OnceLock::new();
         DONE.get_or_init(|| {
-            plotters::style::register_font(FAMILY, FontStyle::Normal, FONT_REGULAR)
-                .map_err(|_| "the embedded DejaVuSans.ttf could not be parsed".to_string())?;
-            plotters::style::register_font(FAMILY, FontStyle::Bold, FONT_BOLD)
+            plotters::style::register_font(
+                FAMILY,
+                FontStyle::Normal,
+                super::glyphs::font_bytes(false),
+            )
+            .map_err(|_| "the embedded DejaVuSans.ttf could not be parsed".to_string())?;
+            plotters::style::register_font(FAMILY, FontStyle::Bold, super::glyphs::font_bytes(true))
                 .map_err(|_| "the embedded DejaVuSans-Bold.ttf could not be parsed".to_string())
         })
         .clone()
@@ -54,7 +55,9 @@ pub(crate) struct Canvas {
     pub buf: Vec<u8>,
 }
 
-pub(crate) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+/// Text on it is drawn by [`GlyphBackend`] (even letter spacing), everything else by plotters'
+/// bitmap backend.
+pub(crate) type Area<'a> = DrawingArea<GlyphBackend<'a>, Shift>;
 
 impl Canvas {
     /// Guards against absurd sizes (a 10^6-word vocabulary) before allocating.
@@ -78,7 +81,8 @@ impl Canvas {
         f: impl FnOnce(&Area<'_>) -> Result<(), ReportError>,
     ) -> Result<(), ReportError> {
         ensure_fonts()?;
-        let root = BitMapBackend::with_buffer(&mut self.buf, (self.w, self.h)).into_drawing_area();
+        let root = GlyphBackend(BitMapBackend::with_buffer(&mut self.buf, (self.w, self.h)))
+            .into_drawing_area();
         f(&root)?;
         root.present().map_err(draw_err)
     }
@@ -183,10 +187,11 @@ pub(crate) fn font(size: f64, bold: bool) -> FontDesc<'static> {
     )
 }
 
-/// Width of `text` in pixels at `size` (ab_glyph advances; fonts must be registered).
+/// Width of `text` in pixels at `size`: its advance as [`GlyphBackend`] lays it out.
 pub(crate) fn text_width(text: &str, size: f64, bold: bool) -> u32 {
-    let _ = ensure_fonts();
-    font(size, bold).box_size(text).map(|(w, _)| w).unwrap_or(0)
+    super::glyphs::measure(text, size, bold)
+        .map(|(w, _)| w)
+        .unwrap_or(0)
 }
 
 /// The widest of `texts`.
@@ -252,33 +257,14 @@ pub(crate) fn text_up(
 // ---------------------------------------------------------------------------------------------
 // Colours
 
-/// Viridis (matplotlib's perceptually uniform, colour-blind-safe sequential map), sampled at 9
-/// evenly spaced points and interpolated linearly.
-const VIRIDIS: [(f64, f64, f64); 9] = [
-    (68.0, 1.0, 84.0),
-    (71.0, 44.0, 122.0),
-    (59.0, 81.0, 139.0),
-    (44.0, 113.0, 142.0),
-    (33.0, 144.0, 141.0),
-    (39.0, 173.0, 129.0),
-    (92.0, 200.0, 99.0),
-    (170.0, 220.0, 50.0),
-    (253.0, 231.0, 37.0),
-];
+/// A colour of the front-end kit's style table.
+pub(crate) const fn rgb(c: Rgb) -> RGBColor {
+    RGBColor(c.0, c.1, c.2)
+}
 
-/// The colour for `t` in [0, 1] (clamped).
+/// The colour for `t` in [0, 1] (clamped; the style table's viridis).
 pub(crate) fn viridis(t: f64) -> RGBColor {
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let f = t * (VIRIDIS.len() - 1) as f64;
-    let i = (f.floor() as usize).min(VIRIDIS.len() - 2);
-    let u = f - i as f64;
-    let (a, b) = (VIRIDIS[i], VIRIDIS[i + 1]);
-    let mix = |p: f64, q: f64| (p + (q - p) * u).round().clamp(0.0, 255.0) as u8;
-    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+    rgb(style::viridis(t))
 }
 
 /// Black or white, whichever reads better on `bg` (relative luminance).
@@ -291,19 +277,17 @@ pub(crate) fn ink_on(bg: RGBColor) -> RGBColor {
     }
 }
 
-/// A qualitative palette for overlaid runs (Tableau 10: distinct, print- and colour-blind-friendly).
-pub(crate) const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
+/// A qualitative palette for overlaid runs (Tableau 10: distinct, print- and colour-blind-friendly):
+/// the first ten colours of the style table's skill palette.
+pub(crate) const PALETTE: [RGBColor; 10] = {
+    let mut out = [RGBColor(0, 0, 0); 10];
+    let mut i = 0;
+    while i < out.len() {
+        out[i] = rgb(style::SKILL_PALETTE[i]);
+        i += 1;
+    }
+    out
+};
 
 // ---------------------------------------------------------------------------------------------
 // Ticks and numbers

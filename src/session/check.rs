@@ -9,7 +9,8 @@
 //! does not pass a threshold the policy does not reach. The report carries its overall verdict
 //! and the list of failed checks, and renders as text lines, JSON or JUnit XML.
 
-use super::state::{episode_skill_ids, load_checkpoint_dir};
+use super::state::episode_skill_ids;
+use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
 use crate::env::babyai::Level;
 use crate::eval::{codebook_stats, count_codes, retrieval, wilson, CodebookStats, Z_95};
@@ -314,6 +315,7 @@ struct Rollouts {
 
 /// The evaluator's rollouts (all cores, deterministic, refusing training seeds).
 fn rollouts(
+    c: &Checkpoint,
     o: &CheckOptions,
     level: Level,
     progress: &mut dyn FnMut(usize, usize),
@@ -323,7 +325,7 @@ fn rollouts(
         first_seed: Some(o.first_seed),
         ..crate::eval::EvalOptions::new(&o.checkpoint, o.episodes, 0)
     };
-    let s = crate::eval::evaluate(&opts, progress).map_err(|e| e.to_string())?;
+    let s = crate::eval::evaluate_loaded(c, &opts, progress).map_err(|e| e.to_string())?;
     Ok(Rollouts {
         successes: s.successes as u64,
         n: s.episodes as u64,
@@ -370,7 +372,7 @@ pub fn run_with_progress(
     o: &CheckOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CheckReport, CheckError> {
-    let c = load_checkpoint_dir(&o.checkpoint).map_err(|e| CheckError::Failed(e.0))?;
+    let c = Checkpoint::open(&o.checkpoint).map_err(|e| CheckError::Failed(e.to_string()))?;
     let cfg = c.policy.cfg.clone();
     let m = cfg.num_codes;
     validate_thresholds(o, m)?;
@@ -397,7 +399,7 @@ pub fn run_with_progress(
     // Rollouts: for the success check, and for the codebook when there is no dataset.
     let need_rollouts = o.min_success.is_some() || (ds.is_none() && cfg.method.uses_skills());
     let ro = if need_rollouts && o.episodes > 0 {
-        Some(rollouts(o, level, progress)?)
+        Some(rollouts(&c, o, level, progress)?)
     } else {
         None
     };

@@ -9,6 +9,7 @@
 
 use crate::env::babyai::Level;
 use crate::eval::MapNorm;
+use crate::suggest::edit_distance;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -447,22 +448,6 @@ pub fn quote_always(word: &str) -> String {
 
 fn path_arg(p: &Path) -> String {
     quote(&p.to_string_lossy())
-}
-
-/// Levenshtein distance (for "did you mean").
-pub(crate) fn edit_distance(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    let mut cur = vec![0; b.len() + 1];
-    for (i, ca) in a.chars().enumerate() {
-        cur[0] = i + 1;
-        for (j, &cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != cb);
-            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    prev[b.len()]
 }
 
 /// The candidate closest to `word`, when it is close enough to be a plausible typo (or `word` is

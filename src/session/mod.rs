@@ -39,10 +39,10 @@ pub use command::{
     MAX_STEP_COUNT,
 };
 pub use gui_support::{code_usage, CodeRun, CodeUsage};
-pub use rollout::{Replay, Rollout, RolloutStatus, StepRecord};
+pub use rollout::{Replay, Rollout, StepRecord};
 pub use state::{
-    CheckpointInfo, CodebookReport, DataInfo, EpisodeBrowse, EpisodeSummary, LoadedCheckpoint,
-    MapReport, ReconReport, Session, SessionView,
+    CheckpointInfo, CodebookReport, DataInfo, EpisodeBrowse, EpisodeSummary, MapReport,
+    ReconReport, Session, SessionView,
 };
 pub use view::{heading_arrow, skill_runs, CellView, FrameView, SkillRun};
 pub use worker::{Worker, WorkerEvent};

@@ -2,9 +2,10 @@
 //! every step, and the per-rollout randomness (so the same seed, level, instruction and sampler
 //! always give the same rollout).
 
-use crate::env::babyai::{generate, BabyAiEnv, Level, Status};
+use crate::env::babyai::{generate, BabyAiEnv, Level};
 use crate::env::grid::{Action, MiniGrid};
-use crate::model::{ModelRng, SkillId, SkillTracker};
+use crate::eval::{Outcome, Step};
+use crate::model::{ModelRng, SkillTracker};
 use serde::Serialize;
 use std::sync::Arc;
 
@@ -22,33 +23,12 @@ fn ser_action<S: serde::Serializer>(a: &Action, s: S) -> Result<S::Ok, S::Error>
     s.serialize_str(a.name())
 }
 
-/// Where a rollout stands.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RolloutStatus {
-    /// Not ended yet.
-    Running,
-    /// The level's verifier accepted the mission.
-    Success,
-    /// The verifier rejected it (e.g. the wrong object picked up).
-    Failure,
-    /// The step limit was reached.
-    Truncated,
-}
-
-impl RolloutStatus {
-    pub fn name(self) -> &'static str {
-        match self {
-            RolloutStatus::Running => "running",
-            RolloutStatus::Success => "success",
-            RolloutStatus::Failure => "failure",
-            RolloutStatus::Truncated => "truncated",
-        }
-    }
-
-    pub fn is_done(self) -> bool {
-        self != RolloutStatus::Running
-    }
+/// Serialises a rollout's state by name: its [`Outcome`]'s, or `running` while it has none.
+pub(crate) fn ser_state<S: serde::Serializer>(
+    o: &Option<Outcome>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    s.serialize_str(Outcome::name_of(*o))
 }
 
 /// A rollout: the level generated from its seed, then the policy's steps.
@@ -61,7 +41,8 @@ pub struct Rollout {
     pub start: BabyAiEnv,
     pub env: BabyAiEnv,
     pub steps: Vec<StepRecord>,
-    pub status: RolloutStatus,
+    /// How the episode ended; `None` while it runs.
+    pub outcome: Option<Outcome>,
     pub reward: f64,
     pub(crate) tracker: SkillTracker,
     pub(crate) rng: ModelRng,
@@ -70,7 +51,7 @@ pub struct Rollout {
 }
 
 /// Noise seed of a rollout: its own stream, different from the level generator's.
-fn noise_seed(seed: u64) -> u64 {
+pub(crate) fn noise_seed(seed: u64) -> u64 {
     seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x6C63_7364_726F_6C6C // "lcsdroll"
 }
 
@@ -88,7 +69,7 @@ impl Rollout {
             start: g.env.clone(),
             env: g.env,
             steps: Vec::new(),
-            status: RolloutStatus::Running,
+            outcome: None,
             reward: 0.0,
             tracker: SkillTracker::new(),
             rng: ModelRng::new(noise_seed(seed)),
@@ -118,22 +99,16 @@ impl Rollout {
         env.world
     }
 
-    /// Applies one action chosen by the policy and records it.
-    pub(crate) fn apply(&mut self, action: Action, skill: Option<SkillId>) -> StepRecord {
-        let r = self.env.step(action);
+    /// Records a step the policy took ([`crate::eval::step_batch`] stepped the environment).
+    pub(crate) fn record(&mut self, step: &Step) -> StepRecord {
         let rec = StepRecord {
-            action,
-            skill: skill.map(|k| k.0),
-            reward: r.reward,
+            action: step.action,
+            skill: step.skill.map(|k| k.0),
+            reward: step.reward,
         };
-        self.reward += r.reward;
+        self.reward += step.reward;
         self.steps.push(rec);
-        self.status = match r.status {
-            Status::Success => RolloutStatus::Success,
-            Status::Failure => RolloutStatus::Failure,
-            _ if r.truncated => RolloutStatus::Truncated,
-            _ => RolloutStatus::Running,
-        };
+        self.outcome = step.outcome;
         rec
     }
 
@@ -162,5 +137,63 @@ impl Replay {
             env.step(a);
         }
         env.world
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 11 item 2: the evaluator and the explorer take the same step. An evaluation chunk
+    /// of one episode, given the explorer's noise stream for its seed, takes the explorer's
+    /// actions and skills, gets the same return and ends with the same outcome, on whole
+    /// episodes of four seeds.
+    #[test]
+    fn evaluator_and_explorer_roll_out_alike_item2() {
+        use crate::checkpoint::Checkpoint;
+        use crate::model::SkillId;
+        use crate::session::{Command, Session};
+        use std::sync::mpsc;
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
+        let ck = Checkpoint::open(&path).unwrap();
+        let level = Level::GoToSeq;
+        let sampler = ck.policy.cfg.sampler;
+        let mut s = Session::new();
+        let o = s.apply(Command::LoadCheckpoint(path.clone()));
+        assert!(o.is_ok(), "{:?}", o.lines);
+        assert_eq!(s.level(), level);
+        for seed in 1_000_000_000..1_000_000_004u64 {
+            let (tx, _rx) = mpsc::channel();
+            let rec = crate::eval::rollout::run_chunk(
+                &ck.policy,
+                ck.features.as_ref(),
+                &ck.cache,
+                level,
+                &[seed],
+                0,
+                &sampler,
+                None,
+                noise_seed(seed),
+                &tx,
+            )
+            .unwrap()
+            .remove(0);
+            assert!(s.apply(Command::Seed(seed)).is_ok());
+            let o = s.apply(Command::Run);
+            assert!(o.is_ok(), "{:?}", o.lines);
+            let r = s.rollout();
+            let actions: Vec<u8> = r.steps.iter().map(|t| t.action.index()).collect();
+            let skills: Vec<SkillId> = r
+                .steps
+                .iter()
+                .filter_map(|t| t.skill.map(SkillId))
+                .collect();
+            assert!(!actions.is_empty());
+            assert_eq!(rec.actions, actions, "seed {seed}");
+            assert_eq!(rec.skills, skills, "seed {seed}");
+            assert_eq!(Some(rec.outcome), r.outcome, "seed {seed}");
+            assert_eq!(rec.ret, r.reward, "seed {seed}");
+        }
     }
 }

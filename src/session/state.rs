@@ -3,22 +3,22 @@
 use super::command::{
     help_text, parse, CodeSource, Command, EpisodeTarget, Focus, FrameTarget, SamplerChoice,
 };
-use super::rollout::{Replay, Rollout, RolloutStatus, StepRecord};
+use super::rollout::{ser_state, Replay, Rollout, StepRecord};
 use super::view::{skill_runs, FrameView, SkillRun};
 use super::{LogEntry, Outcome, Progress};
+use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
 use crate::env::babyai::Level;
 use crate::env::grid::Action;
 use crate::eval::{codebook_stats, count_codes, CodebookStats, MapNorm, SkillWordMap, StopWords};
-use crate::model::{ActionSpec, Model, ObsFeatures, ObsSpec, Policy, SamplerSpec, SkillId};
-use crate::text::{cosine, EmbeddingCache};
-use crate::train::trainer::load_checkpoint_encoder;
-use crate::train::CheckpointMeta;
+use crate::eval::{step_batch, Actor, Outcome as EpisodeOutcome};
+use crate::model::{SamplerSpec, SkillId};
+use crate::text::cosine;
 use candle_core::{Device, Tensor};
 use serde::Serialize;
 use serde_json::{json, Value};
 use std::collections::{BTreeSet, VecDeque};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 /// Log entries kept.
@@ -43,16 +43,6 @@ fn fail<T>(msg: impl Into<String>) -> Result<T, Fail> {
 }
 
 type R<T> = Result<T, Fail>;
-
-/// A loaded checkpoint: its description, the inference policy and its text encoder.
-pub struct LoadedCheckpoint {
-    /// The checkpoint folder (`RUN/ckpt`).
-    pub dir: PathBuf,
-    pub meta: CheckpointMeta,
-    pub policy: Policy,
-    pub cache: Arc<EmbeddingCache>,
-    pub features: Box<dyn ObsFeatures>,
-}
 
 /// What a front end shows about the loaded checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -151,7 +141,9 @@ pub struct SessionView {
     /// The action taken from the shown frame (none at the last frame).
     pub frame_action: Option<String>,
     pub frame_skill: Option<u32>,
-    pub rollout_status: RolloutStatus,
+    /// How the rollout ended; `None` while it runs (serialised by name, `running` then).
+    #[serde(serialize_with = "ser_state")]
+    pub rollout_outcome: Option<EpisodeOutcome>,
     pub rollout_reward: f64,
     pub rollout_steps: Vec<StepRecord>,
     pub max_steps: u32,
@@ -179,7 +171,7 @@ pub struct EpisodeSummary {
 /// The explorer's session: what is loaded, the rollout, the browsed episode, the last analyses
 /// and the log. Every change goes through [`Session::apply`].
 pub struct Session {
-    ckpt: Option<LoadedCheckpoint>,
+    ckpt: Option<Checkpoint>,
     data: Option<Dataset>,
     data_level: Option<Level>,
     level: Level,
@@ -241,7 +233,7 @@ impl Session {
     // ----------------------------------------------------------------------------------------
     // Reading the state (front ends)
 
-    pub fn checkpoint(&self) -> Option<&LoadedCheckpoint> {
+    pub fn checkpoint(&self) -> Option<&Checkpoint> {
         self.ckpt.as_ref()
     }
 
@@ -420,7 +412,7 @@ impl Session {
             frame_count: self.frame_count(),
             frame_action,
             frame_skill,
-            rollout_status: self.rollout.status,
+            rollout_outcome: self.rollout.outcome,
             rollout_reward: self.rollout.reward,
             rollout_steps: self.rollout.steps.clone(),
             max_steps: self.rollout.env.world.max_steps,
@@ -602,9 +594,9 @@ impl Session {
     // ---- load ------------------------------------------------------------------------------
 
     fn load_checkpoint(&mut self, path: &Path) -> R<(Vec<String>, Value)> {
-        let c = load_checkpoint_dir(path)?;
+        let c = Checkpoint::open(path)?;
         if let Some(ds) = &self.data {
-            check_data_fits(&c, ds)?;
+            c.check_dataset(ds)?;
         }
         let mut lines = vec![format!(
             "loaded {} checkpoint {} (iteration {}, {} codes, text encoder {}, trained on {})",
@@ -659,7 +651,7 @@ impl Session {
         // Corrupt observations are refused here, as `train` and `stats` refuse them.
         crate::model::obs::check_dataset_observations(&ds).map_err(Fail)?;
         if let Some(c) = &self.ckpt {
-            check_data_fits(c, &ds)?;
+            c.check_dataset(&ds)?;
         }
         let level = Level::from_name(ds.level()).ok();
         let mut lines = vec![format!(
@@ -802,10 +794,10 @@ impl Session {
         let Some(ck) = &self.ckpt else {
             return fail("no checkpoint loaded: `load checkpoint PATH` first");
         };
-        if self.rollout.status.is_done() {
+        if let Some(o) = self.rollout.outcome {
             return fail(format!(
                 "the episode has ended ({} after {} steps): `reset` starts it again",
-                self.rollout.status.name(),
+                o.name(),
                 self.rollout.steps.len()
             ));
         }
@@ -835,7 +827,7 @@ impl Session {
         let mut stopped = false;
         let mut error = None;
         for k in 0..n {
-            if self.rollout.status.is_done() {
+            if self.rollout.outcome.is_some() {
                 break;
             }
             match step_once(ck, &mut self.rollout, &sampler) {
@@ -894,7 +886,7 @@ impl Session {
             lines.push("stopped early (cancelled)".into());
         }
         lines.push(self.status_line());
-        let status = self.rollout.status;
+        let outcome = self.rollout.outcome;
         Ok((
             lines,
             json!({
@@ -902,8 +894,8 @@ impl Session {
                 "step": self.rollout.steps.len(),
                 "actions": taken.iter().map(|s| s.action.name()).collect::<Vec<_>>(),
                 "skills": taken.iter().map(|s| s.skill).collect::<Vec<_>>(),
-                "status": status,
-                "success": status == RolloutStatus::Success,
+                "status": EpisodeOutcome::name_of(outcome),
+                "success": outcome == Some(EpisodeOutcome::Success),
                 "reward": self.rollout.reward,
                 "cancelled": stopped,
             }),
@@ -912,24 +904,24 @@ impl Session {
 
     fn status_line(&self) -> String {
         let r = &self.rollout;
-        match r.status {
-            RolloutStatus::Running => format!(
+        match r.outcome {
+            None => format!(
                 "running: step {} of at most {}",
                 r.steps.len(),
                 r.env.world.max_steps
             ),
-            RolloutStatus::Success => format!(
+            Some(EpisodeOutcome::Success) => format!(
                 "SUCCESS after {} steps, reward {:.3} (mission: {})",
                 r.steps.len(),
                 r.reward,
                 r.mission()
             ),
-            RolloutStatus::Failure => format!(
+            Some(EpisodeOutcome::Failure) => format!(
                 "FAILURE after {} steps: the verifier rejected the mission ({})",
                 r.steps.len(),
                 r.mission()
             ),
-            RolloutStatus::Truncated => format!(
+            Some(EpisodeOutcome::Truncated) => format!(
                 "TRUNCATED: the step limit {} was reached without completing the mission",
                 r.env.world.max_steps
             ),
@@ -1157,7 +1149,7 @@ impl Session {
 
     // ---- analyses --------------------------------------------------------------------------
 
-    fn skill_checkpoint(&self, what: &str) -> R<&LoadedCheckpoint> {
+    fn skill_checkpoint(&self, what: &str) -> R<&Checkpoint> {
         let Some(c) = &self.ckpt else {
             return fail(format!(
                 "{what} needs a checkpoint: `load checkpoint PATH` first"
@@ -1479,25 +1471,13 @@ impl Session {
             .data
             .as_ref()
             .map_or("?".into(), |d| d.level().to_string());
-        let value_label = match norm {
-            MapNorm::Raw => "count",
-            MapNorm::PerCode => "P(word | code)",
-            MapNorm::PerWord => "P(code | word)",
-        };
-        let h = crate::report::Heatmap {
-            title: format!(
-                "{method} · {level} · skill-word map ({})\nMI {:.3} bits over {} episodes",
-                norm.name(),
-                r.mi_bits,
-                r.episodes
-            ),
-            row_label: "skill code".into(),
-            col_label: "instruction word".into(),
-            rows: (0..r.map.num_codes).map(|k| format!("z{k}")).collect(),
-            cols: r.map.words.clone(),
-            values: r.map.normalised(norm),
-            value_label: value_label.into(),
-        };
+        let title = format!(
+            "{method} · {level} · skill-word map ({})\nMI {:.3} bits over {} episodes",
+            norm.name(),
+            r.mi_bits,
+            r.episodes
+        );
+        let h = crate::report::Heatmap::of_map(title, &r.map, norm);
         crate::report::heatmap_png(path, &h)?;
         Ok((
             vec![format!(
@@ -1615,7 +1595,7 @@ impl Session {
                 "mission": self.rollout.mission(),
                 "instruction": self.instruction,
                 "steps": self.rollout.steps.len(),
-                "status": self.rollout.status,
+                "status": EpisodeOutcome::name_of(self.rollout.outcome),
                 "reward": self.rollout.reward,
             }),
         )
@@ -1650,152 +1630,35 @@ fn check_png_path(path: &Path) -> R<()> {
     Ok(())
 }
 
-/// Loads a checkpoint folder and checks it fits BabyAI and its own text encoder.
-pub(crate) fn load_checkpoint_dir(path: &Path) -> R<LoadedCheckpoint> {
-    if !crate::vfs::exists(path) {
-        return fail(format!(
-            "{}: no such file or folder (give a training run folder or its ckpt/ folder)",
-            path.display()
-        ));
-    }
-    let resolved = crate::train::resolve_ckpt_dir(path);
-    if !crate::vfs::exists(&resolved.join("checkpoint.json")) {
-        return fail(format!(
-            "{}: not a checkpoint (no checkpoint.json in it or in its ckpt/ folder); give a training run folder or its ckpt/ folder",
-            path.display()
-        ));
-    }
-    let (dir, meta) = CheckpointMeta::load(path)?;
-    let weights = dir.join("model.safetensors");
-    if !crate::vfs::exists(&weights) {
-        return fail(format!(
-            "{}: missing; the checkpoint folder holds checkpoint.json but no weights",
-            weights.display()
-        ));
-    }
-    meta.verify_weight_file(&dir, "model.safetensors")?;
-    let model = Model::load(&weights)?;
-    let policy = model.policy()?.with_fused_threads(1);
-    let cfg = &policy.cfg;
-    if cfg.text_dim != meta.text_encoder.dim {
-        return fail(format!(
-            "{}: the weights take {}-d text embeddings, but checkpoint.json names text encoder {} with {}-d embeddings: the weights come from another run",
-            dir.display(),
-            cfg.text_dim,
-            meta.text_encoder.name,
-            meta.text_encoder.dim
-        ));
-    }
-    if cfg.method.name() != meta.method {
-        return fail(format!(
-            "{}: the weights are a {} model but checkpoint.json says {}: the files come from different runs",
-            dir.display(),
-            cfg.method,
-            meta.method
-        ));
-    }
-    match (&cfg.obs, &cfg.action) {
-        (ObsSpec::Minigrid151 | ObsSpec::Minigrid151Unit | ObsSpec::MinigridOnehot, ActionSpec::Discrete { n: 7 }) => {}
-        (ObsSpec::State { dim }, _) => {
-            return fail(format!(
-                "{}: the checkpoint reads a {dim}-d continuous state (LORel/CALVIN-style), but the explorer runs BabyAI, whose observations are MiniGrid views",
-                dir.display()
-            ))
-        }
-        (_, a) => {
-            return fail(format!(
-                "{}: the checkpoint's action space is {a:?}, but BabyAI has 7 discrete actions",
-                dir.display()
-            ))
-        }
-    }
-    let features = cfg.obs.build();
-    if features.dim() != cfg.state_dim {
-        return fail(format!(
-            "{}: observation features {} have {} values but the model takes {}",
-            dir.display(),
-            features.name(),
-            features.dim(),
-            cfg.state_dim
-        ));
-    }
-    let cache = load_checkpoint_encoder(&meta)?;
-    if cache.dim() != cfg.text_dim {
-        return fail(format!(
-            "{}: the model takes {}-d text embeddings but its text encoder {} gives {}-d ones",
-            dir.display(),
-            cfg.text_dim,
-            meta.text_encoder.name,
-            cache.dim()
-        ));
-    }
-    Ok(LoadedCheckpoint {
-        dir,
-        meta,
-        policy,
-        cache: Arc::new(cache),
-        features,
-    })
-}
-
-/// A dataset's observations must be readable by the checkpoint's feature map.
-fn check_data_fits(c: &LoadedCheckpoint, ds: &Dataset) -> R<()> {
-    let Some(ep) = ds.iter().find(|e| !e.is_empty()) else {
-        return Ok(());
-    };
-    c.features
-        .minigrid_vec(&ep.images[..1], &ep.directions[..1])
-        .map_err(|e| {
-            Fail(format!(
-                "{}: its observations do not fit the checkpoint's {} features: {e}",
-                ds.dir().display(),
-                c.features.name()
-            ))
-        })?;
-    Ok(())
-}
-
-/// One policy step of a rollout.
-pub(crate) fn step_once(
-    c: &LoadedCheckpoint,
-    r: &mut Rollout,
-    sampler: &SamplerSpec,
-) -> R<StepRecord> {
-    let obs = r.env.obs();
-    let feats = c
-        .features
-        .minigrid_vec(std::slice::from_ref(&obs), &[r.env.world.agent_dir])?;
+/// One policy step of a rollout: [`crate::eval::step_batch`] on a batch of one, with the
+/// rollout's own noise generator.
+pub(crate) fn step_once(c: &Checkpoint, r: &mut Rollout, sampler: &SamplerSpec) -> R<StepRecord> {
     let text = r
         .text
         .clone()
         .ok_or_else(|| Fail("no instruction embedding".into()))?;
-    let act = c.policy.act_slices(
-        &feats,
-        &text,
-        std::slice::from_mut(&mut r.tracker),
+    let mut batch = [Actor {
+        env: &mut r.env,
+        text: &text,
+        tracker: &mut r.tracker,
+    }];
+    let steps = step_batch(
+        &c.policy,
+        c.features.as_ref(),
+        &mut batch,
         sampler,
         &mut r.rng,
     )?;
-    let a = act
-        .discrete
-        .as_ref()
-        .and_then(|d| d.first().copied())
-        .ok_or_else(|| Fail("the policy returned no discrete action".into()))?;
-    let action = u8::try_from(a)
-        .ok()
-        .and_then(Action::from_index)
-        .ok_or_else(|| {
-            Fail(format!(
-                "the policy chose action {a}, which BabyAI does not have"
-            ))
-        })?;
-    Ok(r.apply(action, act.skills.first().copied().flatten()))
+    let step = steps
+        .first()
+        .ok_or_else(|| Fail("the policy stepped no episode".into()))?;
+    Ok(r.record(step))
 }
 
 /// The skill in force at each step of a dataset episode (with LISA's holding for the methods
 /// that hold).
 pub(crate) fn episode_skill_ids(
-    c: &LoadedCheckpoint,
+    c: &Checkpoint,
     ep: &crate::data::EpisodeView<'_>,
     emb: &[f32],
 ) -> R<Vec<SkillId>> {

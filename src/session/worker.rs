@@ -2,6 +2,11 @@
 //! (with a fresh [`SessionView`] to draw) over channels, so that loading a checkpoint, a long
 //! `run` or a `map` over a large dataset never freezes it. Commands run one at a time in the
 //! order submitted, through [`Session::apply_line_with`], exactly as a script runs them.
+//!
+//! Between commands, in the same order, it also runs a front end's read-only tasks
+//! ([`Worker::run_task`]: the GUI's questions about the loaded data), with the same progress
+//! reports and cancelling. A wake callback, called after every event, lets a UI that sleeps
+//! between frames redraw.
 
 use super::{Outcome, Progress, Session, SessionView};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,9 +35,17 @@ pub enum WorkerEvent {
     },
 }
 
+/// A front end's work queued by [`Worker::run_task`].
+type Task = Box<dyn FnOnce(&mut Session, &mut dyn FnMut(&Progress) -> bool) + Send>;
+
+enum Job {
+    Line(String),
+    Task(Task),
+}
+
 /// Runs a [`Session`] on a background thread.
 pub struct Worker {
-    tx: Option<Sender<String>>,
+    tx: Option<Sender<Job>>,
     rx: Receiver<WorkerEvent>,
     cancel: Arc<AtomicBool>,
     pending: usize,
@@ -41,36 +54,53 @@ pub struct Worker {
 
 impl Worker {
     /// Moves `session` onto a new thread.
-    pub fn spawn(mut session: Session) -> Worker {
-        let (tx, cmd_rx) = channel::<String>();
+    pub fn spawn(session: Session) -> Worker {
+        Worker::spawn_with_wake(session, || {})
+    }
+
+    /// Moves `session` onto a new thread; `wake` is called after every event is sent and after
+    /// every task (e.g. to ask a GUI for a repaint).
+    pub fn spawn_with_wake(mut session: Session, wake: impl Fn() + Send + 'static) -> Worker {
+        let (tx, job_rx) = channel::<Job>();
         let (ev_tx, rx) = channel::<WorkerEvent>();
         let cancel = Arc::new(AtomicBool::new(false));
         let flag = cancel.clone();
         let handle = std::thread::Builder::new()
             .name("lcsd-session".into())
             .spawn(move || {
-                let _ = ev_tx.send(WorkerEvent::Ready(Box::new(session.view())));
-                while let Ok(line) = cmd_rx.recv() {
+                let send = |e: WorkerEvent| {
+                    let ok = ev_tx.send(e).is_ok();
+                    wake();
+                    ok
+                };
+                send(WorkerEvent::Ready(Box::new(session.view())));
+                while let Ok(job) = job_rx.recv() {
                     flag.store(false, Ordering::SeqCst);
-                    let _ = ev_tx.send(WorkerEvent::Started { line: line.clone() });
                     let mut last = Instant::now() - PROGRESS_EVERY;
-                    let outcome = session.apply_line_with(&line, &mut |p| {
+                    let mut on_progress = |p: &Progress| {
                         if last.elapsed() >= PROGRESS_EVERY || p.done == p.total {
                             last = Instant::now();
-                            let _ = ev_tx.send(WorkerEvent::Progress(p.clone()));
+                            send(WorkerEvent::Progress(p.clone()));
                         }
                         !flag.load(Ordering::SeqCst)
-                    });
-                    let view = Box::new(session.view());
-                    if ev_tx
-                        .send(WorkerEvent::Finished {
-                            line,
-                            outcome,
-                            view,
-                        })
-                        .is_err()
-                    {
-                        break;
+                    };
+                    match job {
+                        Job::Line(line) => {
+                            send(WorkerEvent::Started { line: line.clone() });
+                            let outcome = session.apply_line_with(&line, &mut on_progress);
+                            let view = Box::new(session.view());
+                            if !send(WorkerEvent::Finished {
+                                line,
+                                outcome,
+                                view,
+                            }) {
+                                break;
+                            }
+                        }
+                        Job::Task(task) => {
+                            task(&mut session, &mut on_progress);
+                            wake();
+                        }
                     }
                 }
             })
@@ -84,10 +114,25 @@ impl Worker {
         }
     }
 
+    /// Queues work for the worker's thread, to run after everything queued before it: `task`
+    /// gets the session and a progress callback (reports go out as [`WorkerEvent::Progress`];
+    /// `false` back means "cancelled, stop") and sends its result where it wants (e.g. its own
+    /// channel); it sends no [`WorkerEvent`] of its own and is not counted in
+    /// [`Worker::pending`]. Returns false when the thread has ended.
+    pub fn run_task(
+        &mut self,
+        task: impl FnOnce(&mut Session, &mut dyn FnMut(&Progress) -> bool) + Send + 'static,
+    ) -> bool {
+        match &self.tx {
+            Some(tx) => tx.send(Job::Task(Box::new(task))).is_ok(),
+            None => false,
+        }
+    }
+
     /// Queues a command line.
     pub fn submit(&mut self, line: impl Into<String>) {
         if let Some(tx) = &self.tx {
-            if tx.send(line.into()).is_ok() {
+            if tx.send(Job::Line(line.into())).is_ok() {
                 self.pending += 1;
             }
         }
@@ -139,6 +184,48 @@ impl Drop for Worker {
         self.tx = None; // ends the thread's loop after the running command
         if let Some(h) = self.handle.take() {
             let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicUsize;
+
+    #[test]
+    fn tasks_run_in_order_with_commands_and_wake_the_ui_item4() {
+        let wakes = Arc::new(AtomicUsize::new(0));
+        let w2 = wakes.clone();
+        let mut w = Worker::spawn_with_wake(Session::new(), move || {
+            w2.fetch_add(1, Ordering::SeqCst);
+        });
+        let (tx, rx) = channel();
+        w.submit("seed 5");
+        let tx2 = tx.clone();
+        assert!(w.run_task(move |s, _| tx2.send(s.view().seed).unwrap()));
+        w.submit("seed 6");
+        assert!(w.run_task(move |s, _| tx.send(s.view().seed).unwrap()));
+        let got: Vec<u64> = (0..2)
+            .map(|_| rx.recv_timeout(Duration::from_secs(30)).unwrap())
+            .collect();
+        assert_eq!(got, [5, 6], "each task sees the commands queued before it");
+        let mut finished = 0;
+        while finished < 2 {
+            if let Some(WorkerEvent::Finished { .. }) = w.recv_timeout(Duration::from_secs(30)) {
+                finished += 1;
+            }
+        }
+        assert_eq!(w.pending(), 0, "tasks are not counted as commands");
+        // Ready, 2 x (Started, Finished), 2 tasks (the last wake follows its event).
+        let until = Instant::now() + Duration::from_secs(10);
+        while wakes.load(Ordering::SeqCst) < 7 {
+            assert!(
+                Instant::now() < until,
+                "{} wakes",
+                wakes.load(Ordering::SeqCst)
+            );
+            std::thread::sleep(Duration::from_millis(1));
         }
     }
 }

@@ -246,8 +246,8 @@ pub fn expand_env(spec: &str) -> Result<String, String> {
     Ok(out)
 }
 
-/// Cosine similarity of two vectors (0 when either is zero).
-pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
+/// Cosine similarity of two vectors (0 when either is zero), accumulated in `f64`.
+pub fn cosine64(a: &[f32], b: &[f32]) -> f64 {
     let (mut dot, mut na, mut nb) = (0f64, 0f64, 0f64);
     for (&x, &y) in a.iter().zip(b) {
         dot += x as f64 * y as f64;
@@ -257,8 +257,13 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
     if na == 0.0 || nb == 0.0 {
         0.0
     } else {
-        (dot / (na.sqrt() * nb.sqrt())) as f32
+        dot / (na.sqrt() * nb.sqrt())
     }
+}
+
+/// [`cosine64`] rounded to `f32`.
+pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    cosine64(a, b) as f32
 }
 
 /// Divides `v` by its L2 norm, clamped below at 1e-12 as `torch.nn.functional.normalize` does.

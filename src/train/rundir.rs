@@ -48,12 +48,7 @@ use std::path::{Path, PathBuf};
 
 type Result<T> = std::result::Result<T, TrainError>;
 
-/// The checkpoint folder names.
-pub const CKPT: &str = "ckpt";
-/// Where a new checkpoint is written before it is swapped in.
-pub const CKPT_NEW: &str = "ckpt.new";
-/// Where the previous checkpoint waits during the swap.
-pub const CKPT_OLD: &str = "ckpt.old";
+use crate::checkpoint::layout::{CKPT, CKPT_NEW, CKPT_OLD, META_FILE};
 /// The lock file of a run folder.
 pub const LOCK_FILE: &str = ".lock";
 /// The metrics log of a run folder.
@@ -114,7 +109,7 @@ pub enum Slot {
 }
 
 fn slot(dir: &Path) -> Slot {
-    if dir.join("checkpoint.json").is_file() {
+    if dir.join(META_FILE).is_file() {
         Slot::Complete
     } else if dir.exists() {
         Slot::Incomplete
@@ -282,7 +277,7 @@ pub fn publish_checkpoint(run: &Path, write: impl FnOnce(&Path) -> Result<()>) -
     if new.exists() {
         remove_dir(&new)?;
     }
-    if old.exists() && cur.join("checkpoint.json").is_file() {
+    if old.exists() && cur.join(META_FILE).is_file() {
         remove_dir(&old)?;
     }
     let staged = (|| {

@@ -6,11 +6,9 @@
 //! RUN/config.toml       the configuration used (after command-line overrides)
 //! RUN/metrics.jsonl     one line per logged iteration: every loss term, codes used, perplexity,
 //!                       MI (bits), reinitialisation events, epoch, elapsed seconds
-//! RUN/ckpt/model.safetensors      weights + codebook state (config in the metadata)
-//! RUN/ckpt/optimizer.safetensors  AdamW moments (for --resume)
-//! RUN/ckpt/checkpoint.json        method, text encoder (name, dim, fingerprint), observation
-//!                                 spec, dataset hash, iteration, epoch, versions (written last)
-//! RUN/.lock                       the pid of the training writing into RUN (see `rundir`)
+//! RUN/ckpt/             the checkpoint (its files: [`crate::checkpoint::layout`])
+//! RUN/snapshots/        copies of the weights at chosen iterations (`snapshot_every`)
+//! RUN/.lock             the pid of the training writing into RUN (see `rundir`)
 //! ```
 //! A checkpoint is written into `ckpt.new/` and swapped into place, so a crash never leaves a
 //! half-written `ckpt/`; `--resume` recovers every intermediate state of the swap and a fresh run
@@ -23,17 +21,15 @@
 use super::batch::TrajBatcher;
 use super::config::TrainConfig;
 use super::rundir;
+use crate::checkpoint::meta::short;
+use crate::checkpoint::{
+    write_dir, CheckpointError, CheckpointMeta, DataId, EncoderId, RUN_FORMAT, RUN_VERSION,
+};
 use crate::data::{DataError, Dataset};
 use crate::model::{Batch, Model, ModelError, ModelRng, StepReport};
 use crate::text::{load_encoder, EmbeddingCache, TextError};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-
-/// Format name of `checkpoint.json`.
-pub const RUN_FORMAT: &str = "lcsd-checkpoint";
-/// Its version.
-pub const RUN_VERSION: u32 = 1;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -43,6 +39,9 @@ pub enum TrainError {
     Text(Box<TextError>),
     #[error(transparent)]
     Model(Box<ModelError>),
+    /// Reading or writing a checkpoint.
+    #[error(transparent)]
+    Checkpoint(Box<CheckpointError>),
     #[error("{}: {msg}", path.display())]
     Config { path: PathBuf, msg: String },
     #[error("{}: {action}: {err}", path.display())]
@@ -106,201 +105,18 @@ impl From<ModelError> for TrainError {
     }
 }
 
+impl From<CheckpointError> for TrainError {
+    fn from(e: CheckpointError) -> Self {
+        TrainError::Checkpoint(Box::new(e))
+    }
+}
+
 fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
     move |err| TrainError::Io {
         path: path.to_path_buf(),
         action,
         err,
     }
-}
-
-/// Which text encoder made the embeddings a checkpoint was trained on.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct EncoderId {
-    /// What `load_encoder` was given (`builtin`, `bert:PATH`, ...).
-    pub spec: String,
-    pub name: String,
-    pub dim: usize,
-    /// SHA-256 of the encoder's weights/vocabulary/parameters.
-    pub fingerprint: String,
-}
-
-/// The dataset a run was trained on.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct DataId {
-    pub dir: String,
-    pub level: String,
-    pub sha256: String,
-    pub episodes: usize,
-    pub steps: usize,
-    /// The dataset's level seeds (evaluation must use others).
-    pub seeds: crate::data::SeedSet,
-}
-
-/// `checkpoint.json`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointMeta {
-    pub format: String,
-    pub version: u32,
-    pub method: String,
-    pub text_encoder: EncoderId,
-    pub data: DataId,
-    pub config: TrainConfig,
-    /// Optimizer steps done.
-    pub iteration: u64,
-    /// Epoch of the next step.
-    pub epoch: u64,
-    /// Index of the next batch within that epoch.
-    pub batch_in_epoch: usize,
-    pub lcsd_version: String,
-    /// The last step's figures (losses, codes used, perplexity, MI).
-    pub last: Option<serde_json::Value>,
-    /// SHA-256 and size of each weight file of the folder (`model.safetensors`, and
-    /// `optimizer.safetensors` where written), checked by [`CheckpointMeta::verify_weight_file`]
-    /// before the file is used. Checkpoints written before it was recorded have none and load
-    /// unchecked (their tensors are still checked finite).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub weights: Option<Vec<WeightFile>>,
-}
-
-/// A weight file of a checkpoint folder as it was written.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct WeightFile {
-    /// File name inside the checkpoint folder (`model.safetensors`).
-    pub name: String,
-    /// SHA-256 of its bytes, lowercase hex.
-    pub sha256: String,
-    pub bytes: u64,
-}
-
-impl WeightFile {
-    /// Hashes `dir/name` as it is on disk now.
-    pub fn of(dir: &Path, name: &str) -> Result<WeightFile> {
-        let path = dir.join(name);
-        let bytes = crate::vfs::read(&path).map_err(io(&path, "reading the weights"))?;
-        Ok(WeightFile {
-            name: name.to_string(),
-            sha256: sha256_hex(&bytes),
-            bytes: bytes.len() as u64,
-        })
-    }
-}
-
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::{Digest, Sha256};
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
-
-impl CheckpointMeta {
-    /// Reads and checks `DIR/checkpoint.json` (DIR is a run's `ckpt/` folder, or the run folder).
-    pub fn load(dir: &Path) -> Result<(PathBuf, CheckpointMeta)> {
-        let dir = resolve_ckpt_dir(dir);
-        let path = dir.join("checkpoint.json");
-        let text = crate::limits::read_json_file_bounded(&path)
-            .map_err(io(&path, "reading the checkpoint"))?;
-        let bad = |e: serde_json::Error| TrainError::Config {
-            path: path.clone(),
-            msg: format!("not a valid lcsd checkpoint description: {e}"),
-        };
-        let mut value: serde_json::Value = serde_json::from_str(&text).map_err(bad)?;
-        // Checkpoints of older versions: the options they did not know take the values they
-        // trained with.
-        if let Some(m) = value.pointer_mut("/config/model") {
-            crate::model::ModelConfig::upgrade_stored(m);
-        }
-        let meta: CheckpointMeta = serde_json::from_value(value).map_err(bad)?;
-        if meta.format != RUN_FORMAT || meta.version != RUN_VERSION {
-            return Err(TrainError::Config {
-                path,
-                msg: format!(
-                    "format {:?} version {} (expected {RUN_FORMAT:?} version {RUN_VERSION})",
-                    meta.format, meta.version
-                ),
-            });
-        }
-        Ok((dir, meta))
-    }
-
-    /// Checks `dir/name` (a weight file of this checkpoint folder) against the SHA-256 and size
-    /// `checkpoint.json` records for it: every loader calls this before reading the file. A
-    /// checkpoint that records none (written before hashes were) passes unchecked.
-    pub fn verify_weight_file(&self, dir: &Path, name: &str) -> Result<()> {
-        let Some(want) = self
-            .weights
-            .as_ref()
-            .and_then(|w| w.iter().find(|f| f.name == name))
-        else {
-            return Ok(());
-        };
-        // At most the recorded size is read: a larger file (or a device) is refused unread.
-        let path = dir.join(name);
-        let bytes = crate::limits::read_bounded(
-            &path,
-            want.bytes,
-            "the size checkpoint.json records for it: the file was changed or is corrupt",
-        )
-        .map_err(io(&path, "reading the weights"))?;
-        let found = WeightFile {
-            name: name.to_string(),
-            sha256: sha256_hex(&bytes),
-            bytes: bytes.len() as u64,
-        };
-        if found.sha256 != want.sha256 || found.bytes != want.bytes {
-            return Err(TrainError::Config {
-                path: dir.join(name),
-                msg: format!(
-                    "{name} is {} bytes / sha256 {}… but checkpoint.json records {} bytes / sha256 {}…: the file was changed or is corrupt",
-                    found.bytes,
-                    short(&found.sha256),
-                    want.bytes,
-                    short(&want.sha256)
-                ),
-            });
-        }
-        Ok(())
-    }
-}
-
-/// A run folder or its `ckpt/` folder -> the checkpoint folder: `ckpt/`, else the newest
-/// complete folder of an interrupted swap (`ckpt.new/`, then `ckpt.old/`; see
-/// [`super::rundir`]). Changes nothing; `--resume` repairs the folder first.
-pub fn resolve_ckpt_dir(dir: &Path) -> PathBuf {
-    if crate::vfs::exists(&dir.join("checkpoint.json")) {
-        return dir.to_path_buf();
-    }
-    for name in [rundir::CKPT, rundir::CKPT_NEW, rundir::CKPT_OLD] {
-        let d = dir.join(name);
-        if crate::vfs::exists(&d.join("checkpoint.json")) {
-            return d;
-        }
-    }
-    dir.join(rundir::CKPT)
-}
-
-/// Loads the text encoder a checkpoint names and checks its fingerprint.
-pub fn load_checkpoint_encoder(meta: &CheckpointMeta) -> Result<EmbeddingCache> {
-    let enc = load_encoder(&meta.text_encoder.spec)?;
-    if enc.fingerprint() != meta.text_encoder.fingerprint {
-        return Err(TrainError::Mismatch(format!(
-            "the checkpoint was trained with text encoder {} (fingerprint {}), but {} loads {} (fingerprint {}); use the same encoder files",
-            meta.text_encoder.name,
-            short(&meta.text_encoder.fingerprint),
-            meta.text_encoder.spec,
-            enc.name(),
-            short(&enc.fingerprint())
-        )));
-    }
-    Ok(EmbeddingCache::persistent(
-        std::sync::Arc::from(enc),
-        crate::text::default_cache_dir().as_deref(),
-    ))
-}
-
-fn short(h: &str) -> &str {
-    &h[..h.len().min(12)]
 }
 
 /// What to train.
@@ -433,31 +249,8 @@ fn save_checkpoint(
     meta: &CheckpointMeta,
 ) -> Result<PathBuf> {
     rundir::publish_checkpoint(out, |new| {
-        let model_path = new.join("model.safetensors");
-        model.save(&model_path)?;
-        rundir::sync_file(&model_path)?;
-        let st = opt.state_tensors()?;
-        let tensors: Vec<(String, candle_core::Tensor)> = st.into_iter().collect();
-        let data: Vec<(&str, &candle_core::Tensor)> =
-            tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
-        let opt_path = new.join("optimizer.safetensors");
-        safetensors::tensor::serialize_to_file(data, None, &opt_path).map_err(|e| {
-            TrainError::Config {
-                path: opt_path.clone(),
-                msg: format!("writing: {e}"),
-            }
-        })?;
-        rundir::sync_file(&opt_path)?;
-        let meta = CheckpointMeta {
-            weights: Some(vec![
-                WeightFile::of(new, "model.safetensors")?,
-                WeightFile::of(new, "optimizer.safetensors")?,
-            ]),
-            ..meta.clone()
-        };
-        let json =
-            serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
-        write_atomic(&new.join("checkpoint.json"), &json)
+        let st: Vec<(String, candle_core::Tensor)> = opt.state_tensors()?.into_iter().collect();
+        Ok(write_dir(new, model, Some(&st), meta)?)
     })
 }
 
@@ -474,15 +267,7 @@ fn save_snapshot(out: &Path, model: &Model, meta: &CheckpointMeta) -> Result<Pat
     }
     let staged = (|| {
         std::fs::create_dir_all(&tmp).map_err(io(&tmp, "creating"))?;
-        model.save(tmp.join("model.safetensors"))?;
-        super::rundir::sync_file(&tmp.join("model.safetensors"))?;
-        let meta = CheckpointMeta {
-            weights: Some(vec![WeightFile::of(&tmp, "model.safetensors")?]),
-            ..meta.clone()
-        };
-        let json =
-            serde_json::to_vec_pretty(&meta).map_err(|e| TrainError::Mismatch(e.to_string()))?;
-        write_atomic(&tmp.join("checkpoint.json"), &json)
+        Ok::<(), TrainError>(write_dir(&tmp, model, None, meta)?)
     })();
     if let Err(e) = staged {
         // A failed write (disk full) leaves no partial snapshot folder behind.
@@ -590,7 +375,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             return Err(TrainError::Mismatch(format!(
                 "--resume: {} holds no checkpoint (no {}/checkpoint.json), so there is nothing to resume",
                 opts.out.display(),
-                rundir::CKPT
+                crate::checkpoint::layout::CKPT
             )));
         }
         let (dir, meta) = CheckpointMeta::load(&opts.out)?;

@@ -4,11 +4,14 @@
 //! outcome text and the same view.
 
 use super::app::backend::{Inline, Threaded};
-use super::app::LcsdApp;
+use super::app::{egui_key, help_row, Answer, Backend, Event, LcsdApp, Query};
 use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
-use lcsd::session::{code_usage, Session};
+use lcsd::frontend::keys::{self, Action, Front, Key, Row};
+use lcsd::session::{code_usage, Session, WorkerEvent};
+use std::cell::RefCell;
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 fn sample(p: &str) -> String {
@@ -101,8 +104,8 @@ fn the_panels_show_the_loaded_session() {
     ] {
         h.get_by_label(label);
     }
-    for (label, _, _) in super::app::BUTTONS {
-        h.get_by_role_and_label(Role::Button, label);
+    for (button, _) in keys::buttons(Row::Commands).chain(keys::buttons(Row::Frames)) {
+        h.get_by_role_and_label(Role::Button, button.label);
     }
     // The mission is shown as typed by the level.
     let mission = h.state().view.mission.clone();
@@ -137,7 +140,7 @@ fn run_and_next_episode_buttons() {
     click(&mut h, "Run");
     settle(&mut h);
     assert_same(&h, &mut r, "run");
-    assert!(h.state().view.rollout_status.is_done());
+    assert!(h.state().view.rollout_outcome.is_some());
     click(&mut h, "Next episode");
     settle(&mut h);
     assert_same(&h, &mut r, "episode next");
@@ -155,11 +158,11 @@ fn typing_into_the_command_line_runs_any_command() {
         input.focus();
         input.type_text(line);
         h.step();
-        assert_eq!(h.state().command, line);
+        assert_eq!(h.state().command.text(), line);
         h.key_press(egui::Key::Enter);
         settle(&mut h);
         assert_same(&h, &mut r, line);
-        assert!(h.state().command.is_empty(), "the line is cleared");
+        assert!(h.state().command.text().is_empty(), "the line is cleared");
     }
     // An unknown command is an error in the log, and the session stays usable.
     let bad = &h.state().outcomes[h.state().outcomes.len() - 3];
@@ -175,7 +178,7 @@ fn typing_into_the_command_line_runs_any_command() {
     h.step();
     h.key_press(egui::Key::ArrowUp);
     h.step();
-    assert_eq!(h.state().command, "codebook");
+    assert_eq!(h.state().command.text(), "codebook");
 }
 
 #[test]
@@ -412,4 +415,163 @@ fn a_threaded_session_keeps_the_window_responsive() {
     assert!(frames > 1 && saw_running);
     assert_eq!(h.state().outcomes.len(), 3);
     assert_same(&h, &mut r, "run");
+}
+
+/// What a [`Recorder`] was asked to do.
+#[derive(Default)]
+struct Record {
+    lines: Vec<String>,
+    cancels: usize,
+}
+
+/// A backend that only records what the app submits (no session runs).
+struct Recorder {
+    record: Rc<RefCell<Record>>,
+    ready: Option<Box<lcsd::session::SessionView>>,
+}
+
+impl Backend for Recorder {
+    fn submit(&mut self, line: String) {
+        self.record.borrow_mut().lines.push(line);
+    }
+    fn ask(&mut self, _: Query) {}
+    fn poll(&mut self) -> Vec<Event> {
+        self.ready
+            .take()
+            .map(|v| Event::Session(WorkerEvent::Ready(v)))
+            .into_iter()
+            .collect()
+    }
+    fn cancel(&mut self) {
+        self.record.borrow_mut().cancels += 1;
+    }
+    fn pending(&self) -> usize {
+        0
+    }
+}
+
+#[test]
+fn every_key_of_the_table_works_in_the_gui_and_its_help_item4() {
+    let record = Rc::new(RefCell::new(Record::default()));
+    let backend = Recorder {
+        record: record.clone(),
+        ready: Some(Box::new(Session::new().view())),
+    };
+    let mut h = harness_with(LcsdApp::new(Box::new(backend)), egui::vec2(1400.0, 900.0));
+    h.step();
+    assert_eq!(egui_key(Key::Char('S')), Some((egui::Key::S, true)));
+    assert_eq!(egui_key(Key::Left), Some((egui::Key::ArrowLeft, false)));
+    let mut n = 0;
+    for b in keys::bindings(Front::Gui) {
+        let (key, shift) = egui_key(b.key).expect("egui names every GUI key");
+        let mods = if shift {
+            egui::Modifiers::SHIFT
+        } else {
+            egui::Modifiers::NONE
+        };
+        let (lines, cancels) = (record.borrow().lines.len(), record.borrow().cancels);
+        h.key_press_modifiers(mods, key);
+        h.step();
+        let r = record.borrow();
+        match b.action {
+            Action::Line(line) => {
+                assert_eq!(r.lines[lines..], [line.to_string()], "{:?}", b.key);
+                assert_eq!(r.cancels, cancels);
+            }
+            Action::Cancel => {
+                assert_eq!(
+                    (r.lines.len(), r.cancels),
+                    (lines, cancels + 1),
+                    "{:?}",
+                    b.key
+                );
+            }
+            other => panic!("{:?}: the GUI has no {other:?} key", b.key),
+        }
+        n += 1;
+    }
+    assert!(n >= 10, "the GUI's keys: {n}");
+    // Shift with a letter the table binds only lower-case does what the letter does.
+    h.key_press_modifiers(egui::Modifiers::SHIFT, egui::Key::R);
+    h.step();
+    assert_eq!(
+        record.borrow().lines.last().map(String::as_str),
+        Some("run")
+    );
+    // Every button of the table submits its command.
+    for (button, b) in keys::buttons(Row::Commands).chain(keys::buttons(Row::Frames)) {
+        click(&mut h, button.label);
+        assert_eq!(
+            record.borrow().lines.last().map(String::as_str),
+            Some(b.action.command()),
+            "{}",
+            button.label
+        );
+    }
+    // The help window lists every GUI key with what it does, and no TUI-only key.
+    click(&mut h, "Help");
+    // A new window is laid out unseen in its first frame.
+    h.step();
+    h.step();
+    for l in keys::help(Front::Gui) {
+        h.get_by_label(&help_row(&l));
+    }
+    let reset = keys::help(Front::Gui)
+        .into_iter()
+        .find(|l| l.command == "reset")
+        .unwrap();
+    assert_eq!(
+        help_row(&reset),
+        "x         reset the rollout         reset"
+    );
+    let tui_only = keys::help(Front::Tui)
+        .into_iter()
+        .find(|l| l.command == "map")
+        .unwrap();
+    assert!(
+        h.query_by_label(&help_row(&tui_only)).is_none(),
+        "m is the TUI's"
+    );
+}
+
+#[test]
+fn a_threaded_session_answers_code_questions_between_commands_item4() {
+    let pre = preload();
+    let r = reference(&pre);
+    let skills = r.dataset_skill_ids(&mut |_| true).unwrap();
+    let mut b = Threaded::spawn(Session::new(), || {});
+    for l in &pre {
+        b.submit(l.clone());
+    }
+    // Each question's answer, and whether the skills were computed for it (progress seen).
+    let ask = |b: &mut Threaded, code: u32| {
+        b.ask(Query::CodeUsage(code));
+        let until = Instant::now() + Duration::from_secs(120);
+        let mut computed = false;
+        loop {
+            for e in b.poll() {
+                match e {
+                    Event::Session(WorkerEvent::Progress(p)) => {
+                        computed |= p.task.starts_with("skills of");
+                    }
+                    Event::Answer(Answer::CodeUsage(u)) => return (u.unwrap(), computed),
+                    _ => {}
+                }
+            }
+            assert!(Instant::now() < until, "no answer");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let (u, computed) = ask(&mut b, 3);
+    assert_eq!(u, code_usage(r.dataset().unwrap(), &skills, 3));
+    assert!(computed, "the first question computes the skills");
+    assert_eq!(b.pending(), 0);
+    let (u, computed) = ask(&mut b, 4);
+    assert_eq!(u, code_usage(r.dataset().unwrap(), &skills, 4));
+    assert!(!computed, "the next one reuses them");
+    // After a `load`, they are computed again.
+    b.submit(pre[1].clone());
+    let (u, computed) = ask(&mut b, 4);
+    assert_eq!(u, code_usage(r.dataset().unwrap(), &skills, 4));
+    assert!(computed, "a load drops the skills");
 }

@@ -2,9 +2,12 @@
 //! line) and writes into the frame's buffer; nothing here changes state. Every panel copes with
 //! any size, down to nothing at all.
 
-use super::app::{App, Mode, KEYS};
+use super::app::{App, Mode};
 use lcsd::env::grid::{Color as GColor, DoorState, ObjType};
-use lcsd::session::{heading_arrow, CellView, FrameView, RolloutStatus, SkillRun};
+use lcsd::eval::Outcome;
+use lcsd::frontend::keys::{self, Front};
+use lcsd::frontend::style::{self, Rgb};
+use lcsd::session::{heading_arrow, CellView, FrameView, SkillRun};
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -21,44 +24,19 @@ const BAD: Color = Color::Rgb(240, 90, 90);
 const SEEN_BG: Color = Color::Rgb(48, 48, 62);
 const UNSEEN_BG: Color = Color::Rgb(16, 16, 20);
 
-/// MiniGrid's `COLORS` table.
-pub fn minigrid_color(c: GColor) -> Color {
-    match c {
-        GColor::Red => Color::Rgb(255, 0, 0),
-        GColor::Green => Color::Rgb(0, 255, 0),
-        GColor::Blue => Color::Rgb(40, 90, 255),
-        GColor::Purple => Color::Rgb(112, 39, 195),
-        GColor::Yellow => Color::Rgb(255, 255, 0),
-        GColor::Grey => Color::Rgb(100, 100, 100),
-    }
+/// A colour of the kit's style table.
+pub fn rgb(c: Rgb) -> Color {
+    Color::Rgb(c.0, c.1, c.2)
 }
 
-/// A colour per skill code (a 20-colour qualitative palette, repeated beyond 20).
+/// MiniGrid's `COLORS` table.
+pub fn minigrid_color(c: GColor) -> Color {
+    rgb(style::minigrid_rgb(c))
+}
+
+/// A colour per skill code (the kit's palette, repeated beyond 20).
 pub fn skill_color(k: u32) -> Color {
-    const P: [(u8, u8, u8); 20] = [
-        (31, 119, 180),
-        (255, 127, 14),
-        (44, 160, 44),
-        (214, 39, 40),
-        (148, 103, 189),
-        (140, 86, 75),
-        (227, 119, 194),
-        (127, 127, 127),
-        (188, 189, 34),
-        (23, 190, 207),
-        (174, 199, 232),
-        (255, 187, 120),
-        (152, 223, 138),
-        (255, 152, 150),
-        (197, 176, 213),
-        (196, 156, 148),
-        (247, 182, 210),
-        (199, 199, 199),
-        (219, 219, 141),
-        (158, 218, 229),
-    ];
-    let (r, g, b) = P[k as usize % P.len()];
-    Color::Rgb(r, g, b)
+    rgb(style::skill_rgb(k))
 }
 
 fn panel(title: impl Into<String>) -> Block<'static> {
@@ -199,10 +177,7 @@ fn cell_look(c: &CellView, seen: bool) -> (String, Style) {
     let fg = c.color.map(minigrid_color).unwrap_or(Color::White);
     let s = Style::new().bg(bg);
     match c.kind {
-        ObjType::Wall => (
-            "██".into(),
-            Style::new().fg(Color::Rgb(100, 100, 100)).bg(bg),
-        ),
+        ObjType::Wall => ("██".into(), Style::new().fg(rgb(style::GRID_LINE)).bg(bg)),
         ObjType::Door => match c.door {
             Some(DoorState::Open) => ("░░".into(), s.fg(fg)),
             Some(DoorState::Locked) => ("▓▓".into(), s.fg(fg)),
@@ -211,8 +186,8 @@ fn cell_look(c: &CellView, seen: bool) -> (String, Style) {
         ObjType::Key => ("k ".into(), s.fg(fg).add_modifier(Modifier::BOLD)),
         ObjType::Ball => ("● ".into(), s.fg(fg)),
         ObjType::Box => ("□ ".into(), s.fg(fg).add_modifier(Modifier::BOLD)),
-        ObjType::Goal => ("██".into(), s.fg(Color::Rgb(0, 255, 0))),
-        ObjType::Lava => ("~~".into(), s.fg(Color::Rgb(255, 128, 0))),
+        ObjType::Goal => ("██".into(), s.fg(rgb(style::GOAL))),
+        ObjType::Lava => ("~~".into(), s.fg(rgb(style::LAVA))),
         ObjType::Floor => ("··".into(), s.fg(fg)),
         _ => ("  ".into(), s),
     }
@@ -393,11 +368,11 @@ fn draw_instruction(buf: &mut Buffer, area: Rect, app: &App) {
                     None => Span::styled("(the mission)", Style::new().fg(DIM)),
                 },
             ]));
-            let (status, color) = match v.rollout_status {
-                RolloutStatus::Running => ("running".to_string(), ACCENT),
-                RolloutStatus::Success => ("SUCCESS".to_string(), OK),
-                RolloutStatus::Failure => ("FAILURE".to_string(), BAD),
-                RolloutStatus::Truncated => ("TRUNCATED (step limit)".to_string(), WARN),
+            let (status, color) = match v.rollout_outcome {
+                None => ("running".to_string(), ACCENT),
+                Some(Outcome::Success) => ("SUCCESS".to_string(), OK),
+                Some(Outcome::Failure) => ("FAILURE".to_string(), BAD),
+                Some(Outcome::Truncated) => ("TRUNCATED (step limit)".to_string(), WARN),
             };
             lines.push(Line::from(vec![
                 label("status"),
@@ -868,9 +843,9 @@ fn draw_command(buf: &mut Buffer, area: Rect, app: &App) -> Option<(u16, u16)> {
     if typing {
         block = block.border_style(Style::new().fg(ACCENT));
     }
-    if app.completions.len() > 1 {
+    if app.line.completions().len() > 1 {
         block = block.title_bottom(Span::styled(
-            format!(" Tab: {} candidates ", app.completions.len()),
+            format!(" Tab: {} candidates ", app.line.completions().len()),
             Style::new().fg(DIM),
         ));
     }
@@ -899,8 +874,9 @@ fn draw_command(buf: &mut Buffer, area: Rect, app: &App) -> Option<(u16, u16)> {
     }
     let prompt = "› ";
     let avail = inner.width as usize - prompt.chars().count();
-    let chars: Vec<char> = app.input.chars().collect();
-    let start = app.cursor.saturating_sub(avail.saturating_sub(1));
+    let chars: Vec<char> = app.line.text().chars().collect();
+    let cursor = app.line.cursor();
+    let start = cursor.saturating_sub(avail.saturating_sub(1));
     let shown: String = chars.iter().skip(start).take(avail).collect();
     buf.set_string(
         inner.x,
@@ -909,36 +885,26 @@ fn draw_command(buf: &mut Buffer, area: Rect, app: &App) -> Option<(u16, u16)> {
         Style::new().fg(ACCENT).add_modifier(Modifier::BOLD),
     );
     buf.set_string(inner.x + 2, inner.y, &shown, Style::new().fg(Color::White));
-    Some((inner.x + 2 + (app.cursor - start) as u16, inner.y))
+    Some((inner.x + 2 + (cursor - start) as u16, inner.y))
 }
 
 fn draw_footer(buf: &mut Buffer, area: Rect, app: &App) {
     if area.is_empty() {
         return;
     }
-    let keys: &[(&str, &str)] = if app.mode == Mode::Command {
-        &[
+    let keys: Vec<(String, &str)> = if app.mode == Mode::Command {
+        [
             ("Enter", "run"),
             ("Esc", "cancel"),
             ("Tab", "complete"),
             ("↑/↓", "history"),
             ("^U", "clear"),
         ]
+        .into_iter()
+        .map(|(k, d)| (k.to_string(), d))
+        .collect()
     } else {
-        &[
-            ("s", "step"),
-            ("r", "run"),
-            ("x", "reset"),
-            ("n/p", "episode"),
-            ("←/→", "frame"),
-            ("c", "codebook"),
-            ("d", "recon"),
-            ("m", "map"),
-            ("i", "instr"),
-            (":", "command"),
-            ("?", "help"),
-            ("q", "quit"),
-        ]
+        keys::hints()
     };
     let mut spans = Vec::new();
     for (k, d) in keys {
@@ -971,11 +937,27 @@ fn draw_help(buf: &mut Buffer, area: Rect) {
         "keys (when not typing)",
         Style::new().fg(ACCENT).add_modifier(Modifier::BOLD),
     )];
-    for (k, cmd, d) in KEYS {
+    let rows = keys::help(Front::Tui);
+    // The key column fits its widest entry ("q Ctrl+C Ctrl+Q") plus a space.
+    let key_w = rows
+        .iter()
+        .map(|l| l.keys.join(" ").chars().count() + 1)
+        .max()
+        .unwrap_or(0)
+        .max(10);
+    let help_w = rows
+        .iter()
+        .map(|l| l.help.chars().count() + 1)
+        .max()
+        .unwrap_or(0);
+    for l in rows {
         lines.push(Line::from(vec![
-            Span::styled(format!("  {k:<10}"), Style::new().fg(WARN)),
-            Span::raw(format!("{d:<26}")),
-            Span::styled(cmd.to_string(), Style::new().fg(DIM)),
+            Span::styled(
+                format!("  {:<key_w$}", l.keys.join(" ")),
+                Style::new().fg(WARN),
+            ),
+            Span::raw(format!("{:<help_w$}", l.help)),
+            Span::styled(l.command.to_string(), Style::new().fg(DIM)),
         ]));
     }
     lines.push(Line::raw(""));

@@ -113,10 +113,8 @@ fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<
         // Poll briefly so the spinner and live frames move while the worker is busy.
         let wait = if app.busy() { 50 } else { 200 };
         if event::poll(Duration::from_millis(wait))? {
-            match event::read()? {
-                Event::Key(k) => app.on_key(k),
-                Event::Resize(..) => {}
-                _ => {}
+            if let Event::Key(k) = event::read()? {
+                app.on_key(k);
             }
             // Handle a burst of keys (e.g. pasted text) before drawing again.
             while event::poll(Duration::from_millis(0))? {

@@ -5,6 +5,7 @@
 use super::app::{App, Mode};
 use super::draw;
 use lcsd::eval::codebook_stats;
+use lcsd::frontend::keys::{self, Action, Front, Key};
 use lcsd::session::{heading_arrow, CodeSource, CodebookReport, ReconReport, Session};
 use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
@@ -112,7 +113,8 @@ fn rich_app() -> App {
         rank: Some(0),
         candidates: 2,
     });
-    app.input = "load checkpoint some/long/path/that/does/not/fit".into();
+    app.line
+        .set("load checkpoint some/long/path/that/does/not/fit");
     app
 }
 
@@ -135,7 +137,6 @@ fn any_size_draws_without_panicking() {
             for mode in [Mode::Normal, Mode::Command] {
                 app.help = help;
                 app.mode = mode;
-                app.cursor = app.input.chars().count();
                 let _ = render(&app, w, h);
             }
         }
@@ -157,13 +158,13 @@ fn the_command_line_edits_recalls_and_completes() {
         app.on_key(key(KeyCode::Char(c)));
     }
     app.on_key(key(KeyCode::Tab));
-    assert_eq!(app.input, "load ");
+    assert_eq!(app.line.text(), "load ");
     app.on_key(key(KeyCode::Tab));
-    assert_eq!(app.input, "load checkpoint");
+    assert_eq!(app.line.text(), "load checkpoint");
     app.on_key(key(KeyCode::Tab));
-    assert_eq!(app.input, "load data", "Tab cycles the candidates");
+    assert_eq!(app.line.text(), "load data", "Tab cycles the candidates");
     app.on_key(key(KeyCode::Esc));
-    assert_eq!((app.mode, app.input.as_str()), (Mode::Normal, ""));
+    assert_eq!((app.mode, app.line.text()), (Mode::Normal, ""));
     type_line(&mut app, "seed 5");
     type_line(&mut app, "level GoToLocal");
     assert!(app.wait_idle(Duration::from_secs(30)));
@@ -171,12 +172,12 @@ fn the_command_line_edits_recalls_and_completes() {
     assert_eq!(app.view.level, "GoToLocal");
     app.on_key(key(KeyCode::Char(':')));
     app.on_key(key(KeyCode::Up));
-    assert_eq!(app.input, "level GoToLocal");
+    assert_eq!(app.line.text(), "level GoToLocal");
     app.on_key(key(KeyCode::Up));
-    assert_eq!(app.input, "seed 5");
+    assert_eq!(app.line.text(), "seed 5");
     app.on_key(key(KeyCode::Down));
     app.on_key(key(KeyCode::Down));
-    assert_eq!(app.input, "");
+    assert_eq!(app.line.text(), "");
     for c in "seed 9x".chars() {
         app.on_key(key(KeyCode::Char(c)));
     }
@@ -296,7 +297,7 @@ fn typed_commands_match_the_headless_run() {
 fn startup_without_sample_data_says_where_it_looked_item1() {
     let nowhere = tempfile::tempdir().unwrap();
     let miss = lcsd::sample_data::locate_in(&[nowhere.path().join("sample_data")]).unwrap_err();
-    let (pre, notes) = crate::cli_explore::sample_preload(&Err(miss));
+    let (pre, notes) = crate::cli::explore::sample_preload(&Err(miss));
     assert!(pre.is_empty());
     let mut session = Session::new();
     session.note("start-up", notes);
@@ -307,7 +308,107 @@ fn startup_without_sample_data_says_where_it_looked_item1() {
     // With the repository's sample found, the same start-up loads both.
     let found =
         lcsd::sample_data::locate_in(&[Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data")]);
-    let (pre, notes) = crate::cli_explore::sample_preload(&found);
+    let (pre, notes) = crate::cli::explore::sample_preload(&found);
     assert_eq!(pre.len(), 2, "{pre:?}");
     assert!(notes.is_empty(), "{notes:?}");
+}
+
+/// The terminal event a user makes for a key of the table.
+fn event_of(k: Key) -> KeyEvent {
+    match k {
+        Key::Char(c) if c.is_uppercase() => KeyEvent::new(KeyCode::Char(c), KeyModifiers::SHIFT),
+        Key::Char(c) => key(KeyCode::Char(c)),
+        Key::Ctrl(c) => KeyEvent::new(KeyCode::Char(c), KeyModifiers::CONTROL),
+        Key::Left => key(KeyCode::Left),
+        Key::Right => key(KeyCode::Right),
+        Key::Home => key(KeyCode::Home),
+        Key::End => key(KeyCode::End),
+        Key::PageUp => key(KeyCode::PageUp),
+        Key::PageDown => key(KeyCode::PageDown),
+        Key::Enter => key(KeyCode::Enter),
+        Key::Esc => key(KeyCode::Esc),
+        Key::F(n) => key(KeyCode::F(n)),
+    }
+}
+
+#[test]
+fn every_key_of_the_table_works_and_is_in_the_help_item4() {
+    let mut app = App::new(Session::new());
+    let mut reference = Session::new();
+    let mut n = 0;
+    for b in keys::bindings(Front::Tui) {
+        app.mode = Mode::Normal;
+        app.line.clear();
+        app.quit = false;
+        app.help = false;
+        app.log_scroll = 5;
+        let before = app.outcomes.len();
+        assert_eq!(app.on_key(event_of(b.key)), Some(b.action), "{:?}", b.key);
+        assert!(app.wait_idle(Duration::from_secs(30)));
+        match b.action {
+            Action::Line(line) => {
+                assert_eq!(
+                    app.outcomes.len(),
+                    before + 1,
+                    "{:?} runs one command",
+                    b.key
+                );
+                let want = reference.apply_line(line);
+                assert_eq!(app.outcomes[before].command, want.command, "{:?}", b.key);
+            }
+            Action::Edit(text) => {
+                assert_eq!((app.mode, app.line.text()), (Mode::Command, text));
+            }
+            Action::Help => assert!(app.help),
+            Action::Quit => assert!(app.quit),
+            Action::ScrollBack => assert_eq!(app.log_scroll, 10),
+            Action::ScrollForward => assert_eq!(app.log_scroll, 0),
+            // Nothing runs to be cancelled; the handler reached it (checked above).
+            Action::Cancel => {}
+        }
+        if !matches!(b.action, Action::Line(_)) {
+            assert_eq!(app.outcomes.len(), before, "{:?} runs no command", b.key);
+        }
+        n += 1;
+    }
+    assert_eq!(
+        n,
+        keys::BINDINGS.len(),
+        "every key of the table is the TUI's"
+    );
+    // The help overlay lists every key with what it does.
+    app.mode = Mode::Normal;
+    app.help = true;
+    let screen = render(&app, 160, 50);
+    for l in keys::help(Front::Tui) {
+        // The keys, then at least one space, then what they do (the widest keys,
+        // "q Ctrl+C Ctrl+Q", once ran into "quit").
+        let keys = format!("  {} ", l.keys.join(" "));
+        let found = screen.lines().any(|line| {
+            line.find(&keys).is_some_and(|at| {
+                let rest = &line[at + keys.len()..];
+                rest.trim_start().starts_with(l.help)
+            })
+        });
+        assert!(
+            found,
+            "{keys:?} then {:?} not in the help:\n{screen}",
+            l.help
+        );
+    }
+    for b in keys::BINDINGS {
+        let listed = keys::help(Front::Tui)
+            .into_iter()
+            .find(|l| l.help == b.help && l.command == b.action.command())
+            .map(|l| l.keys);
+        assert!(
+            listed.is_some_and(|k| k.contains(&b.key.label())),
+            "{:?} is in the help",
+            b.key
+        );
+    }
+    // The footer's hints come from the table too.
+    app.help = false;
+    let screen = render(&app, 160, 50);
+    assert!(screen.contains(" p/n  episode"), "{screen}");
 }

@@ -22,6 +22,7 @@ use super::layout::RoomLayout;
 use super::roomgrid::{GenError, RoomGrid, RoomId};
 use crate::env::grid::{Cell, Color, ObjId, ObjType, Pos, WorldObj, COLOR_NAMES};
 use crate::env::rng::NpRng;
+use crate::suggest::edit_distance;
 use std::fmt;
 use std::str::FromStr;
 
@@ -656,7 +657,7 @@ impl UnknownLevel {
         let mut best: Option<(usize, &'static str)> = None;
         for l in Level::ALL {
             for cand in [l.short_name(), l.gym_id()] {
-                let d = levenshtein(&lower, &cand.to_lowercase());
+                let d = edit_distance(&lower, &cand.to_lowercase());
                 if best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, l.short_name()));
                 }
@@ -692,21 +693,6 @@ impl fmt::Display for UnknownLevel {
 }
 
 impl std::error::Error for UnknownLevel {}
-
-fn levenshtein(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    let mut cur = vec![0; b.len() + 1];
-    for (i, ca) in a.chars().enumerate() {
-        cur[0] = i + 1;
-        for (j, &cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != cb);
-            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    prev[b.len()]
-}
 
 /// A generated episode start: the result of `env.reset(seed=seed)`.
 #[derive(Clone, Debug)]

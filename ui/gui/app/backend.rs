@@ -1,13 +1,13 @@
 //! Where the GUI's session lives. The app only submits command lines (and read-only questions)
 //! and receives events; it never touches the session itself.
 //!
-//! - [`Threaded`] (desktop): the session on its own thread, as [`lcsd::session::Worker`] runs it
-//!   (the same `apply_line_with`, progress and cancel protocol), plus the GUI's read-only
-//!   questions between commands. Loading, `run` and `map` never freeze the window.
+//! - [`Threaded`] (desktop): the session on [`lcsd::session::Worker`]'s thread (the same
+//!   `apply_line_with`, progress and cancel protocol as the TUI's), the GUI's read-only questions
+//!   run between commands as worker tasks. Loading, `run` and `map` never freeze the window.
 //! - [`Inline`] (the web, which has no threads, and deterministic tests): the same work on the UI
 //!   thread, one job per frame, so the frame before a slow job already shows it as running.
 
-use lcsd::session::{code_usage, CodeUsage, Outcome, Progress, Session, SessionView, WorkerEvent};
+use lcsd::session::{code_usage, CodeUsage, Progress, Session, SessionView, WorkerEvent};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -50,62 +50,47 @@ pub trait Backend {
     }
 }
 
+/// The skills of every dataset episode, computed for a code question and kept until the next
+/// `load` (they change only with the checkpoint or the dataset).
+type Skills = Option<Arc<Vec<Vec<u32>>>>;
+
+/// Answers `q` about `session`, computing the skills into `skills` when they are not there.
+fn answer(
+    session: &Session,
+    skills: &mut Skills,
+    q: &Query,
+    on_progress: &mut dyn FnMut(&Progress) -> bool,
+) -> Answer {
+    match *q {
+        Query::CodeUsage(code) => {
+            let ids = match skills {
+                Some(s) => Ok(s.clone()),
+                None => session
+                    .dataset_skill_ids(on_progress)
+                    .map(Arc::new)
+                    .inspect(|s| *skills = Some(s.clone())),
+            };
+            Answer::CodeUsage(ids.and_then(|s| {
+                let ds = session
+                    .dataset()
+                    .ok_or_else(|| "no dataset loaded: `load data PATH` first".to_string())?;
+                Ok(code_usage(ds, &s, code))
+            }))
+        }
+    }
+}
+
 enum Job {
     Line(String),
     Ask(Query),
-}
-
-/// The session plus what the GUI's questions need cached (each dataset episode's skills, which
-/// only change when a checkpoint or a dataset is loaded).
-struct Host {
-    session: Session,
-    skills: Option<Arc<Vec<Vec<u32>>>>,
-}
-
-impl Host {
-    fn new(session: Session) -> Host {
-        Host {
-            session,
-            skills: None,
-        }
-    }
-
-    fn line(&mut self, line: &str, on_progress: &mut dyn FnMut(&Progress) -> bool) -> Outcome {
-        let o = self.session.apply_line_with(line, on_progress);
-        if o.command.starts_with("load ") {
-            self.skills = None;
-        }
-        o
-    }
-
-    fn answer(&mut self, q: &Query, on_progress: &mut dyn FnMut(&Progress) -> bool) -> Answer {
-        match *q {
-            Query::CodeUsage(code) => {
-                let skills = match &self.skills {
-                    Some(s) => Ok(s.clone()),
-                    None => self
-                        .session
-                        .dataset_skill_ids(on_progress)
-                        .map(Arc::new)
-                        .inspect(|s| self.skills = Some(s.clone())),
-                };
-                Answer::CodeUsage(skills.and_then(|s| {
-                    let ds = self
-                        .session
-                        .dataset()
-                        .ok_or_else(|| "no dataset loaded: `load data PATH` first".to_string())?;
-                    Ok(code_usage(ds, &s, code))
-                }))
-            }
-        }
-    }
 }
 
 /// The session on the UI thread: one job per [`Backend::poll`]. (The desktop binary uses
 /// [`Threaded`]; the web build and the tests use this.)
 #[cfg_attr(not(any(test, target_arch = "wasm32")), allow(dead_code))]
 pub struct Inline {
-    host: Host,
+    session: Session,
+    skills: Skills,
     queue: VecDeque<Job>,
     ready: Option<Box<SessionView>>,
 }
@@ -115,7 +100,8 @@ impl Inline {
     pub fn new(session: Session) -> Inline {
         let ready = Some(Box::new(session.view()));
         Inline {
-            host: Host::new(session),
+            session,
+            skills: None,
             queue: VecDeque::new(),
             ready,
         }
@@ -139,14 +125,22 @@ impl Backend for Inline {
         match self.queue.pop_front() {
             Some(Job::Line(line)) => {
                 out.push(Event::Session(WorkerEvent::Started { line: line.clone() }));
-                let outcome = self.host.line(&line, &mut |_| true);
+                let outcome = self.session.apply_line_with(&line, &mut |_| true);
+                if outcome.command.starts_with("load ") {
+                    self.skills = None;
+                }
                 out.push(Event::Session(WorkerEvent::Finished {
                     line,
                     outcome,
-                    view: Box::new(self.host.session.view()),
+                    view: Box::new(self.session.view()),
                 }));
             }
-            Some(Job::Ask(q)) => out.push(Event::Answer(self.host.answer(&q, &mut |_| true))),
+            Some(Job::Ask(q)) => out.push(Event::Answer(answer(
+                &self.session,
+                &mut self.skills,
+                &q,
+                &mut |_| true,
+            ))),
             None => {}
         }
         out
@@ -168,132 +162,88 @@ pub use threaded::Threaded;
 
 #[cfg(not(target_arch = "wasm32"))]
 mod threaded {
-    use super::{Answer, Backend, Event, Host, Job, Query};
-    use lcsd::session::{Session, WorkerEvent};
-    use std::sync::atomic::{AtomicBool, Ordering};
+    use super::{answer, Answer, Backend, Event, Query, Skills};
+    use lcsd::session::{parse, Command, Session, Worker};
     use std::sync::mpsc::{channel, Receiver, Sender};
-    use std::sync::Arc;
-    use std::thread::JoinHandle;
-    use std::time::{Duration, Instant};
+    use std::sync::{Arc, Mutex};
 
-    /// Progress reports are sent at most this often.
-    const PROGRESS_EVERY: Duration = Duration::from_millis(40);
+    /// The skills cache and the number of `load` lines submitted when it was filled.
+    type Cache = Arc<Mutex<(u64, Skills)>>;
 
-    /// The session on its own thread.
+    /// The session on [`Worker`]'s thread; questions run there as tasks between commands.
     pub struct Threaded {
-        tx: Option<Sender<Job>>,
-        rx: Receiver<Event>,
-        cancel: Arc<AtomicBool>,
-        pending: usize,
-        handle: Option<JoinHandle<()>>,
+        worker: Worker,
+        answers: Receiver<Answer>,
+        answer_tx: Sender<Answer>,
+        /// Questions asked and not yet answered.
+        asked: usize,
+        /// `load` lines submitted so far: a question asked after one must not use skills
+        /// computed before it (it runs after the load, the worker keeping the order).
+        loads: u64,
+        cache: Cache,
     }
 
     impl Threaded {
-        /// Moves `session` onto a new thread; `wake` is called after every event (e.g. to
-        /// request a repaint).
+        /// Moves `session` onto the worker's thread; `wake` is called after every event (e.g.
+        /// to request a repaint).
         pub fn spawn(session: Session, wake: impl Fn() + Send + 'static) -> Threaded {
-            let (tx, job_rx) = channel::<Job>();
-            let (ev_tx, rx) = channel::<Event>();
-            let cancel = Arc::new(AtomicBool::new(false));
-            let flag = cancel.clone();
-            let handle = std::thread::Builder::new()
-                .name("lcsd-gui-session".into())
-                .spawn(move || {
-                    let send = |e: Event| {
-                        let ok = ev_tx.send(e).is_ok();
-                        wake();
-                        ok
-                    };
-                    let mut host = Host::new(session);
-                    send(Event::Session(WorkerEvent::Ready(Box::new(
-                        host.session.view(),
-                    ))));
-                    while let Ok(job) = job_rx.recv() {
-                        flag.store(false, Ordering::SeqCst);
-                        let mut last = Instant::now() - PROGRESS_EVERY;
-                        let mut on_progress = |p: &lcsd::session::Progress| {
-                            if last.elapsed() >= PROGRESS_EVERY || p.done == p.total {
-                                last = Instant::now();
-                                send(Event::Session(WorkerEvent::Progress(p.clone())));
-                            }
-                            !flag.load(Ordering::SeqCst)
-                        };
-                        let ev = match job {
-                            Job::Line(line) => {
-                                send(Event::Session(WorkerEvent::Started { line: line.clone() }));
-                                let outcome = host.line(&line, &mut on_progress);
-                                Event::Session(WorkerEvent::Finished {
-                                    line,
-                                    outcome,
-                                    view: Box::new(host.session.view()),
-                                })
-                            }
-                            Job::Ask(q) => Event::Answer(host.answer(&q, &mut on_progress)),
-                        };
-                        if !send(ev) {
-                            break;
-                        }
-                    }
-                })
-                .expect("spawning the GUI's session thread");
+            let (answer_tx, answers) = channel();
             Threaded {
-                tx: Some(tx),
-                rx,
-                cancel,
-                pending: 0,
-                handle: Some(handle),
-            }
-        }
-
-        fn send(&mut self, job: Job) {
-            if let Some(tx) = &self.tx {
-                if tx.send(job).is_ok() {
-                    self.pending += 1;
-                }
+                worker: Worker::spawn_with_wake(session, wake),
+                answers,
+                answer_tx,
+                asked: 0,
+                loads: 0,
+                cache: Arc::new(Mutex::new((0, None))),
             }
         }
     }
 
     impl Backend for Threaded {
         fn submit(&mut self, line: String) {
-            self.send(Job::Line(line));
+            if matches!(
+                parse(&line),
+                Ok(Command::LoadCheckpoint(_) | Command::LoadData(_))
+            ) {
+                self.loads += 1;
+            }
+            self.worker.submit(line);
         }
 
         fn ask(&mut self, q: Query) {
-            self.send(Job::Ask(q));
+            let (tx, cache, loads) = (self.answer_tx.clone(), self.cache.clone(), self.loads);
+            let queued = self.worker.run_task(move |session, on_progress| {
+                // A poisoned lock only means an earlier question panicked; its cache is still
+                // a cache (or empty).
+                let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
+                if c.0 != loads {
+                    *c = (loads, None);
+                }
+                let _ = tx.send(answer(session, &mut c.1, &q, on_progress));
+            });
+            if queued {
+                self.asked += 1;
+            }
         }
 
         fn poll(&mut self) -> Vec<Event> {
             let mut out = Vec::new();
-            while let Ok(e) = self.rx.try_recv() {
-                if matches!(
-                    e,
-                    Event::Session(WorkerEvent::Finished { .. })
-                        | Event::Answer(Answer::CodeUsage(_))
-                ) {
-                    self.pending = self.pending.saturating_sub(1);
-                }
-                out.push(e);
+            while let Some(e) = self.worker.try_recv() {
+                out.push(Event::Session(e));
+            }
+            while let Ok(a) = self.answers.try_recv() {
+                self.asked = self.asked.saturating_sub(1);
+                out.push(Event::Answer(a));
             }
             out
         }
 
         fn cancel(&mut self) {
-            self.cancel.store(true, Ordering::SeqCst);
+            self.worker.cancel();
         }
 
         fn pending(&self) -> usize {
-            self.pending
-        }
-    }
-
-    impl Drop for Threaded {
-        fn drop(&mut self) {
-            self.cancel();
-            self.tx = None; // ends the thread's loop after the running job
-            if let Some(h) = self.handle.take() {
-                let _ = h.join();
-            }
+            self.worker.pending() + self.asked
         }
     }
 }

@@ -4,23 +4,22 @@
 
 use egui::{pos2, vec2, Color32, CornerRadius, Painter, Pos2, Rect, Sense, Shape, Stroke, Ui};
 use lcsd::env::grid::{Color, DoorState, ObjType};
+use lcsd::frontend::style::{self, Rgb};
 use lcsd::session::{CellView, FrameView};
+
+/// A colour of the kit's style table.
+pub const fn rgb(c: Rgb) -> Color32 {
+    Color32::from_rgb(c.0, c.1, c.2)
+}
 
 /// MiniGrid's `COLORS`.
 pub fn minigrid_rgb(c: Color) -> Color32 {
-    match c {
-        Color::Red => Color32::from_rgb(255, 0, 0),
-        Color::Green => Color32::from_rgb(0, 255, 0),
-        Color::Blue => Color32::from_rgb(0, 0, 255),
-        Color::Purple => Color32::from_rgb(112, 39, 195),
-        Color::Yellow => Color32::from_rgb(255, 255, 0),
-        Color::Grey => Color32::from_rgb(100, 100, 100),
-    }
+    rgb(style::minigrid_rgb(c))
 }
 
-const GRID_LINE: Color32 = Color32::from_rgb(100, 100, 100);
-const LAVA: Color32 = Color32::from_rgb(255, 128, 0);
-const AGENT: Color32 = Color32::from_rgb(255, 0, 0);
+const GRID_LINE: Color32 = rgb(style::GRID_LINE);
+const LAVA: Color32 = rgb(style::LAVA);
+const AGENT: Color32 = rgb(style::AGENT);
 
 /// `highlight_img`: 30% of the way to white.
 fn lighten(c: Color32) -> Color32 {

@@ -15,10 +15,12 @@ pub use backend::{Answer, Backend, Event, Query};
 
 use egui::{Align, Color32, Key, Layout, RichText, Ui};
 use lcsd::env::babyai::Level;
-use lcsd::eval::MapNorm;
+use lcsd::eval::{MapNorm, Outcome as EpisodeOutcome};
+use lcsd::frontend::editor::LineEditor;
+use lcsd::frontend::keys::{self, Action, Front, Row};
+use lcsd::frontend::style;
 use lcsd::session::{
-    complete, help_text, CodeUsage, Command, FrameView, Outcome, Progress, RolloutStatus,
-    SessionView, WorkerEvent,
+    complete, help_text, CodeUsage, Command, FrameView, Outcome, Progress, SessionView, WorkerEvent,
 };
 
 /// Accent colours (shared with the panels).
@@ -28,43 +30,39 @@ pub(crate) const WARN: Color32 = Color32::from_rgb(240, 190, 60);
 pub(crate) const BAD: Color32 = Color32::from_rgb(240, 90, 90);
 pub(crate) const DIM: Color32 = Color32::from_rgb(150, 150, 160);
 
-/// A colour per skill code: the TUI's palette (matplotlib's tab20), repeated beyond 20 codes.
+/// A colour per skill code (the kit's palette, repeated beyond 20 codes).
 pub fn skill_color(k: u32) -> Color32 {
-    const P: [(u8, u8, u8); 20] = [
-        (31, 119, 180),
-        (255, 127, 14),
-        (44, 160, 44),
-        (214, 39, 40),
-        (148, 103, 189),
-        (140, 86, 75),
-        (227, 119, 194),
-        (127, 127, 127),
-        (188, 189, 34),
-        (23, 190, 207),
-        (174, 199, 232),
-        (255, 187, 120),
-        (152, 223, 138),
-        (255, 152, 150),
-        (197, 176, 213),
-        (196, 156, 148),
-        (247, 182, 210),
-        (199, 199, 199),
-        (219, 219, 141),
-        (158, 218, 229),
-    ];
-    let (r, g, b) = P[k as usize % P.len()];
-    Color32::from_rgb(r, g, b)
+    grid::rgb(style::skill_rgb(k))
 }
 
-/// Labels of the buttons that issue the frequent commands: (label, command line, key).
-pub const BUTTONS: &[(&str, &str, &str)] = &[
-    ("Reset", "reset", "x"),
-    ("Step", "step", "s"),
-    ("Step 10", "step 10", "S"),
-    ("Run", "run", "r"),
-    ("Prev episode", "episode prev", "p"),
-    ("Next episode", "episode next", "n"),
-];
+/// The egui key and Shift state that press a key of the table (`None`: egui cannot name it).
+pub fn egui_key(k: keys::Key) -> Option<(Key, bool)> {
+    Some(match k {
+        keys::Key::Char(c) if c.is_ascii_alphabetic() => (
+            Key::from_name(&c.to_ascii_uppercase().to_string())?,
+            c.is_ascii_uppercase(),
+        ),
+        keys::Key::Char(c) => (Key::from_name(&c.to_string())?, false),
+        keys::Key::Left => (Key::ArrowLeft, false),
+        keys::Key::Right => (Key::ArrowRight, false),
+        keys::Key::Home => (Key::Home, false),
+        keys::Key::End => (Key::End, false),
+        keys::Key::PageUp => (Key::PageUp, false),
+        keys::Key::PageDown => (Key::PageDown, false),
+        keys::Key::Enter => (Key::Enter, false),
+        keys::Key::Esc => (Key::Escape, false),
+        keys::Key::F(n) => (Key::from_name(&format!("F{n}"))?, false),
+        keys::Key::Ctrl(_) => return None,
+    })
+}
+
+/// The GUI's binding of a key press: the exact one, else (Shift held) the unshifted key's, as
+/// Shift+r runs what r runs unless the table binds R.
+fn gui_binding(key: Key, shift: bool) -> Option<&'static keys::Binding> {
+    let find =
+        |shift: bool| keys::bindings(Front::Gui).find(|b| egui_key(b.key) == Some((key, shift)));
+    find(shift).or_else(|| if shift { find(false) } else { None })
+}
 
 /// The explorer's UI state: the latest session view, what is running, the text being typed and
 /// what is selected. Nothing here is session state; that lives in the backend.
@@ -79,11 +77,8 @@ pub struct LcsdApp {
     started: f64,
     pub progress: Option<Progress>,
     live_frame: Option<FrameView>,
-    /// The command line.
-    pub command: String,
-    history: Vec<String>,
-    history_pos: Option<usize>,
-    completions: Vec<String>,
+    /// The command line, its history and completion.
+    pub command: LineEditor,
     /// The instruction box, and whether it holds an edit not yet applied.
     pub instruction: String,
     instruction_edited: bool,
@@ -128,10 +123,7 @@ impl LcsdApp {
             started: 0.0,
             progress: None,
             live_frame: None,
-            command: String::new(),
-            history: Vec::new(),
-            history_pos: None,
-            completions: Vec::new(),
+            command: LineEditor::new(),
             instruction_edited: false,
             selected_code: None,
             code_usage: None,
@@ -215,10 +207,14 @@ impl LcsdApp {
                 self.outcomes.push(outcome);
             }
             Event::Answer(Answer::CodeUsage(r)) => {
-                if let Ok(u) = &r {
-                    if Some(u.code) != self.selected_code {
-                        return;
-                    }
+                // An answer about a code no longer selected (or about the data before a
+                // `load`) is stale.
+                let stale = match &r {
+                    Ok(u) => Some(u.code) != self.selected_code,
+                    Err(_) => self.selected_code.is_none(),
+                };
+                if stale {
+                    return;
                 }
                 self.progress = None;
                 self.code_usage = Some(r);
@@ -247,36 +243,8 @@ impl LcsdApp {
     }
 
     fn submit_command_line(&mut self) {
-        let line = std::mem::take(&mut self.command);
-        let t = line.trim();
-        if t.is_empty() {
-            return;
-        }
-        if self.history.last().map(String::as_str) != Some(t) {
-            self.history.push(t.to_string());
-        }
-        self.history_pos = None;
-        self.completions.clear();
-        self.submit(t);
-    }
-
-    fn history_move(&mut self, d: i64) {
-        if self.history.is_empty() {
-            return;
-        }
-        let n = self.history.len() as i64;
-        let pos = match self.history_pos {
-            None if d < 0 => n - 1,
-            None => return,
-            Some(p) => p as i64 + d,
-        };
-        if pos >= n {
-            self.history_pos = None;
-            self.command.clear();
-        } else {
-            let p = pos.max(0) as usize;
-            self.history_pos = Some(p);
-            self.command = self.history[p].clone();
+        if let Some(t) = self.command.submit() {
+            self.submit(&t);
         }
     }
 
@@ -343,13 +311,18 @@ impl LcsdApp {
                 .open(&mut open)
                 .default_width(560.0)
                 .show(ui.ctx(), |ui| {
-                    egui::ScrollArea::vertical().max_height(520.0).show(ui, |ui| {
-                        for l in help_text(None) {
-                            ui.label(RichText::new(l).monospace());
-                        }
-                        ui.separator();
-                        ui.label("Keys (outside text boxes): s step, S step 10, r run, x reset, n / p next / previous episode, Left / Right frames, Home / End first / last frame, Esc cancel.");
-                    });
+                    egui::ScrollArea::vertical()
+                        .max_height(520.0)
+                        .show(ui, |ui| {
+                            ui.label(RichText::new("Keys (outside text boxes)").strong());
+                            for l in keys::help(Front::Gui) {
+                                ui.label(RichText::new(help_row(&l)).monospace());
+                            }
+                            ui.separator();
+                            for l in help_text(None) {
+                                ui.label(RichText::new(l).monospace());
+                            }
+                        });
                 });
             self.show_help = open;
         }
@@ -358,47 +331,42 @@ impl LcsdApp {
         }
     }
 
-    /// The TUI's keys, when no text box has the keyboard.
+    /// The key table's GUI keys, when no text box has the keyboard.
     fn shortcuts(&mut self, ui: &Ui) {
         if ui.ctx().egui_wants_keyboard_input() {
             return;
         }
-        let keys: Vec<(Key, bool)> = ui.input(|i| {
-            [
-                Key::S,
-                Key::R,
-                Key::X,
-                Key::N,
-                Key::P,
-                Key::ArrowLeft,
-                Key::ArrowRight,
-                Key::Home,
-                Key::End,
-                Key::Escape,
-            ]
-            .into_iter()
-            .filter(|k| i.key_pressed(*k))
-            .map(|k| (k, i.modifiers.shift))
-            .collect()
+        let pressed: Vec<&keys::Binding> = ui.input(|i| {
+            i.events
+                .iter()
+                .filter_map(|e| match e {
+                    egui::Event::Key {
+                        key,
+                        pressed: true,
+                        modifiers,
+                        ..
+                    } if !modifiers.ctrl && !modifiers.alt && !modifiers.command => {
+                        gui_binding(*key, modifiers.shift)
+                    }
+                    _ => None,
+                })
+                .collect()
         });
-        for (k, shift) in keys {
-            let line = match (k, shift) {
-                (Key::S, false) => "step",
-                (Key::S, true) => "step 10",
-                (Key::R, _) => "run",
-                (Key::X, _) => "reset",
-                (Key::N, _) => "episode next",
-                (Key::P, _) => "episode prev",
-                (Key::ArrowLeft, _) => "frame -1",
-                (Key::ArrowRight, _) => "frame +1",
-                (Key::Home, _) => "frame first",
-                (Key::End, _) => "frame last",
-                _ => {
-                    self.backend.cancel();
-                    continue;
-                }
-            };
-            self.submit(line);
+        for b in pressed {
+            self.perform(b.action);
+        }
+    }
+
+    /// Does what a key or button of the table does.
+    fn perform(&mut self, a: Action) {
+        match a {
+            Action::Line(line) => self.submit(line),
+            Action::Edit(text) => self.command.set(text),
+            Action::Cancel => self.backend.cancel(),
+            Action::Help => self.show_help = true,
+            Action::Quit => self.submit("quit"),
+            // The log scrolls with the wheel and its scroll bar.
+            Action::ScrollBack | Action::ScrollForward => {}
         }
     }
 
@@ -518,14 +486,10 @@ impl LcsdApp {
         // The frame scrubber.
         let count = self.view.frame_count.max(1);
         ui.horizontal(|ui| {
-            for (label, line, tip) in [
-                ("|<", "frame first", "first frame (Home)"),
-                ("<", "frame -1", "previous frame (Left)"),
-                (">", "frame +1", "next frame (Right)"),
-                (">|", "frame last", "latest frame (End)"),
-            ] {
-                if ui.button(label).on_hover_text(tip).clicked() {
-                    self.submit(line);
+            for (button, b) in keys::buttons(Row::Frames) {
+                let tip = format!("{} ({})", b.help, b.key.label());
+                if ui.button(button.label).on_hover_text(tip).clicked() {
+                    self.perform(b.action);
                 }
             }
             let mut f = self.frame_target.unwrap_or(self.view.frame_index);
@@ -540,13 +504,10 @@ impl LcsdApp {
         });
         // The frequent commands.
         ui.horizontal_wrapped(|ui| {
-            for (label, line, key) in BUTTONS {
-                if ui
-                    .button(*label)
-                    .on_hover_text(format!("{line} (key {key})"))
-                    .clicked()
-                {
-                    self.submit(line);
+            for (button, b) in keys::buttons(Row::Commands) {
+                let tip = format!("{} (key {})", b.action.command(), b.key.label());
+                if ui.button(button.label).on_hover_text(tip).clicked() {
+                    self.perform(b.action);
                 }
             }
         });
@@ -580,9 +541,8 @@ impl LcsdApp {
             }
         });
         ui.horizontal(|ui| {
-            let status = self.view.rollout_status;
-            let (text, color) = match status {
-                RolloutStatus::Running => (
+            let (text, color) = match self.view.rollout_outcome {
+                None => (
                     format!(
                         "running · step {} of at most {}",
                         self.view.rollout_steps.len(),
@@ -590,7 +550,7 @@ impl LcsdApp {
                     ),
                     DIM,
                 ),
-                RolloutStatus::Success => (
+                Some(EpisodeOutcome::Success) => (
                     format!(
                         "SUCCESS after {} steps · reward {:.3}",
                         self.view.rollout_steps.len(),
@@ -598,11 +558,11 @@ impl LcsdApp {
                     ),
                     OK,
                 ),
-                RolloutStatus::Failure => (
+                Some(EpisodeOutcome::Failure) => (
                     format!("FAILURE after {} steps", self.view.rollout_steps.len()),
                     BAD,
                 ),
-                RolloutStatus::Truncated => (
+                Some(EpisodeOutcome::Truncated) => (
                     format!("TRUNCATED at the step limit {}", self.view.max_steps),
                     WARN,
                 ),
@@ -746,11 +706,11 @@ impl LcsdApp {
         ui.add_space(4.0);
         let label = ui.label(RichText::new("Command").strong());
         let mut submit = false;
-        let mut tab = false;
+        let mut tab = None;
         ui.horizontal(|ui| {
             let r = ui
                 .add(
-                    egui::TextEdit::singleline(&mut self.command)
+                    egui::TextEdit::singleline(self.command.text_mut())
                         .id_salt("command-line")
                         .font(egui::TextStyle::Monospace)
                         .lock_focus(true)
@@ -759,21 +719,21 @@ impl LcsdApp {
                 )
                 .labelled_by(label.id);
             if r.changed() {
-                self.completions.clear();
+                self.command.edited();
             }
             if r.has_focus() {
                 let (up, down, t) = ui.input(|i| {
                     (
                         i.key_pressed(Key::ArrowUp),
                         i.key_pressed(Key::ArrowDown),
-                        i.key_pressed(Key::Tab),
+                        i.key_pressed(Key::Tab).then_some(i.modifiers.shift),
                     )
                 });
                 if up {
-                    self.history_move(-1);
+                    self.command.history_prev();
                 }
                 if down {
-                    self.history_move(1);
+                    self.command.history_next();
                 }
                 tab = t;
             }
@@ -785,28 +745,20 @@ impl LcsdApp {
                 submit = true;
             }
         });
-        if tab {
-            self.completions = complete(&self.command);
-            if self.completions.len() == 1 {
-                self.command = self.completions[0].clone();
-                if !self.command.ends_with('/') {
-                    self.command.push(' ');
-                }
-                self.completions.clear();
-            }
+        if let Some(back) = tab {
+            self.command.tab(complete, back);
         }
-        if !self.completions.is_empty() {
+        if self.command.completions().len() > 1 {
             ui.horizontal_wrapped(|ui| {
                 ui.label(RichText::new("completions:").color(DIM));
                 let mut pick = None;
-                for c in self.completions.iter().take(24) {
+                for c in self.command.completions().iter().take(24) {
                     if ui.small_button(c.as_str()).clicked() {
                         pick = Some(c.clone());
                     }
                 }
                 if let Some(c) = pick {
-                    self.command = c;
-                    self.completions.clear();
+                    self.command.pick(&c);
                 }
             });
         }
@@ -835,6 +787,13 @@ impl LcsdApp {
                 }
             });
     }
+}
+
+/// A line of the key help: the keys, what they do, the command.
+pub(crate) fn help_row(l: &keys::HelpLine) -> String {
+    format!("{:<10}{:<26}{}", l.keys.join(" "), l.help, l.command)
+        .trim_end()
+        .to_string()
 }
 
 /// The last two components of a path, for the header.

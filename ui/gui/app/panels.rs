@@ -6,6 +6,8 @@ use super::{skill_color, LcsdApp, ACCENT, BAD, DIM, OK, WARN};
 use egui::{pos2, vec2, Align2, Color32, CornerRadius, FontId, Rect, RichText, Sense, Stroke, Ui};
 use egui_plot::{Bar, BarChart, MarkerShape, Plot, PlotPoint, Points};
 use lcsd::eval::MapNorm;
+use lcsd::frontend::style;
+use lcsd::report::Heatmap;
 use lcsd::session::{skill_runs, Focus};
 
 fn section(ui: &mut Ui, title: &str, add: impl FnOnce(&mut Ui)) {
@@ -494,24 +496,9 @@ pub fn recon(app: &mut LcsdApp, ui: &mut Ui) {
     }
 }
 
-/// Viridis at a few stops, linearly interpolated.
+/// The style table's viridis.
 fn viridis(t: f64) -> Color32 {
-    const S: [(u8, u8, u8); 5] = [
-        (68, 1, 84),
-        (59, 82, 139),
-        (33, 145, 140),
-        (94, 201, 98),
-        (253, 231, 37),
-    ];
-    let t = t.clamp(0.0, 1.0) * (S.len() - 1) as f64;
-    let i = (t.floor() as usize).min(S.len() - 2);
-    let f = t - i as f64;
-    let mix = |a: u8, b: u8| (a as f64 + (b as f64 - a as f64) * f).round() as u8;
-    Color32::from_rgb(
-        mix(S[i].0, S[i + 1].0),
-        mix(S[i].1, S[i + 1].1),
-        mix(S[i].2, S[i + 1].2),
-    )
+    super::grid::rgb(style::viridis(t))
 }
 
 /// The skill-word heatmap (codes × words), painted cell by cell; hovering shows the values,
@@ -557,7 +544,8 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
             );
             return;
         }
-        let values = m.normalised(app.heat_norm);
+        let h = Heatmap::of_map(String::new(), m, app.heat_norm);
+        let values = &h.values;
         let vmax = values
             .iter()
             .flatten()
@@ -576,7 +564,7 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
         let (resp, painter) = ui.allocate_painter(size, Sense::click());
         let origin = resp.rect.min + vec2(label_w, label_h);
         app.heat_cells = Some((origin, vec2(cell, ch)));
-        for (j, w) in m.words.iter().take(words).enumerate() {
+        for (j, w) in h.cols.iter().take(words).enumerate() {
             let p = pos2(origin.x + (j as f32 + 0.5) * cell, origin.y - 4.0);
             let galley = painter.layout_no_wrap(
                 w.clone(),
@@ -594,7 +582,7 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
             painter.text(
                 pos2(origin.x - 4.0, y + ch / 2.0),
                 Align2::RIGHT_CENTER,
-                format!("z{k}"),
+                &h.rows[k],
                 FontId::monospace(11.0),
                 if selected {
                     Color32::WHITE

@@ -31,16 +31,10 @@ use wasm_bindgen::JsCast;
 /// Files fetched for a `load`: the candidates in order, the first that exists wins per group.
 fn files_for(cmd: &Command) -> Option<(PathBuf, Vec<Vec<PathBuf>>)> {
     match cmd {
-        Command::LoadCheckpoint(p) => Some((
-            p.clone(),
-            vec![
-                vec![p.join("checkpoint.json"), p.join("ckpt/checkpoint.json")],
-                vec![
-                    p.join("model.safetensors"),
-                    p.join("ckpt/model.safetensors"),
-                ],
-            ],
-        )),
+        // A run folder or its ckpt/ folder, as `Checkpoint::open` resolves it.
+        Command::LoadCheckpoint(p) => {
+            Some((p.clone(), lcsd::checkpoint::layout::candidate_files(p)))
+        }
         Command::LoadData(p) => Some((
             p.clone(),
             vec![

@@ -4,11 +4,12 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
+use lcsd::checkpoint::Checkpoint;
 use lcsd::env::babyai::Level;
 use lcsd::eval::{
     dataset_report, evaluate_samplers, parse_sampler, read_summary, sampler_slug, skill_stats,
-    CodebookStats, EvalOptions, EvalSummary, LoadedCheckpoint, Rephrase, SkillWordMap, StopWords,
-    EPISODES_FILE, SUMMARY_FILE,
+    CodebookStats, EvalOptions, EvalSummary, Rephrase, SkillWordMap, StopWords, EPISODES_FILE,
+    SUMMARY_FILE,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -176,7 +177,7 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
         .map(|l| Level::from_name(l).map_err(|e| anyhow::anyhow!("--level: {e}")))
         .transpose()?;
     let rephrase = a.rephrase.as_deref().map(Rephrase::load).transpose()?;
-    let ck = LoadedCheckpoint::load(&a.checkpoint)?;
+    let ck = Checkpoint::open(&a.checkpoint)?;
     let samplers = a
         .sampler
         .iter()

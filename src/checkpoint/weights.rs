@@ -1,14 +1,13 @@
-//! Checkpoints of a [`Model`]: its weights and codebook state in one safetensors file, tensors
-//! named by module path (`skill.encoder.0.weight`), the configuration as JSON in the file's
-//! metadata. Values are stored as they are in memory, so a save/load round trip is bit for bit.
+//! `model.safetensors`: a [`Model`]'s weights and codebook state in one safetensors file,
+//! tensors named by module path (`skill.encoder.0.weight`), the configuration as JSON in the
+//! file's metadata. Values are stored as they are in memory, so a save/load round trip is bit
+//! for bit. (The methods are `Model`'s: `Model::save`, `Model::load`, `Model::load_weights`.)
 //!
 //! Loading checks everything a foreign or damaged file could get wrong (not safetensors,
 //! truncated, another format, another configuration, a missing or extra tensor, a wrong shape or
 //! dtype) and names the file and the tensor in the error.
 
-use super::config::ModelConfig;
-use super::error::{ModelError, Result};
-use super::lcsd::Model;
+use crate::model::{Model, ModelConfig, ModelError, Result};
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
 use std::path::Path;

@@ -1,7 +1,7 @@
 //! `lcsd gui`: the desktop explorer on a checkpoint and a dataset (the bundled sample data when
 //! neither is named and it is found).
 
-use crate::cli_explore::preload_lines;
+use super::explore::preload_lines;
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
@@ -36,7 +36,7 @@ pub fn startup_lines(a: &GuiArgs) -> (Vec<String>, Vec<String>) {
             Vec::new(),
         )
     } else {
-        crate::cli_explore::sample_preload(&lcsd::sample_data::locate())
+        super::explore::sample_preload(&lcsd::sample_data::locate())
     };
     lines.extend(a.exec.iter().cloned());
     (lines, notes)

@@ -9,9 +9,7 @@ use lcsd::eval::{
     SkillWordMap, StopWords, SUMMARY_FILE,
 };
 use lcsd::report::input::{read_counts_json, read_matrix_json};
-use lcsd::report::{
-    codebook_png, curves_png, heatmap_png, normalise_matrix, CodebookChart, Heatmap, MatrixNorm,
-};
+use lcsd::report::{codebook_png, curves_png, heatmap_png, CodebookChart, Heatmap};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -331,20 +329,10 @@ fn load_evaluated(
     })
 }
 
-/// The paper's name of a method preset, for titles.
+/// The paper's name of a method preset, for titles (the experiment table's names; checkpoints
+/// from before the Diffusion-LISA rename say `lisa`).
 fn display_method(m: &str) -> String {
-    match m {
-        "lcsd" => "LCSD",
-        "lang-diffusion" => "Lang+Diffusion",
-        // The diffusion-policy VQ baseline is the paper's "diffusion encoder" ablation, not LISA
-        // (a Decision Transformer); checkpoints from before the rename say `lisa`.
-        "diffusion-lisa" | "lisa" => "Diffusion-LISA",
-        "diffusion-lisa-init" | "lisa-init" => "Diffusion-LISA+init",
-        "lcsd-no-reinit" => "LCSD w/o reinit",
-        "lcsd-no-decoder" => "LCSD w/o decoder",
-        other => other,
-    }
-    .to_string()
+    lcsd::experiment::method_label(m).to_string()
 }
 
 /// "LCSD · GoToSeq" from a summary.
@@ -359,14 +347,6 @@ fn parse_norms(s: &str) -> Result<Vec<MapNorm>> {
     Ok(vec![s
         .parse::<MapNorm>()
         .map_err(|e| anyhow::anyhow!("--norm: {e} (or all)"))?])
-}
-
-fn matrix_norm(n: MapNorm) -> MatrixNorm {
-    match n {
-        MapNorm::Raw => MatrixNorm::Raw,
-        MapNorm::PerCode => MatrixNorm::PerRow,
-        MapNorm::PerWord => MatrixNorm::PerCol,
-    }
 }
 
 /// `map.png` -> `map-per-code.png` when several normalisations are written.
@@ -468,12 +448,6 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
 
     ensure_parent(&a.out)?;
     for norm in &norms {
-        // Normalise over the whole map, then select, so P(code | word) still sums over all codes.
-        let values = normalise_matrix(&counts, matrix_norm(*norm));
-        let values: Vec<Vec<f64>> = keep_rows
-            .iter()
-            .map(|&i| keep_cols.iter().map(|&j| values[i][j]).collect())
-            .collect();
         let what = match norm {
             MapNorm::Raw => "skill-word counts",
             MapNorm::PerCode => "P(word | code), normalised per code",
@@ -498,19 +472,13 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
             title.push('\n');
             title.push_str(&notes.join(" · "));
         }
-        let value_label = match (&given_label, norm) {
-            (Some(l), MapNorm::Raw) => l.clone(),
-            _ => matrix_norm(*norm).value_label().to_string(),
-        };
-        let h = Heatmap {
-            title,
-            row_label: "skill code".into(),
-            col_label: "instruction word".into(),
-            rows: keep_rows.iter().map(|&i| rows[i].clone()).collect(),
-            cols: keep_cols.iter().map(|&j| cols[j].clone()).collect(),
-            values,
-            value_label,
-        };
+        // Normalise over the whole map, then select, so P(code | word) still sums over all codes.
+        let mut h =
+            Heatmap::skill_words(title, rows.clone(), cols.clone(), &counts, (*norm).into())
+                .select(&keep_rows, &keep_cols);
+        if let (Some(l), MapNorm::Raw) = (&given_label, norm) {
+            h.value_label = l.clone();
+        }
         let out = out_for(&a.out, *norm, norms.len() > 1);
         heatmap_png(&out, &h)?;
         println!(
