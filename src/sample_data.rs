@@ -37,7 +37,10 @@ impl SampleData {
     fn at(dir: &Path) -> Option<SampleData> {
         let ck = dir.join(CHECKPOINT);
         let ds = dir.join(DATASET);
-        let checkpoint = ck.join("checkpoint.json").is_file().then_some(ck);
+        let checkpoint = ck
+            .join(crate::checkpoint::layout::META_FILE)
+            .is_file()
+            .then_some(ck);
         let dataset = ds.join("manifest.json").is_file().then_some(ds);
         (checkpoint.is_some() || dataset.is_some()).then(|| SampleData {
             dir: dir.to_path_buf(),

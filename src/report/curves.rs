@@ -540,8 +540,10 @@ pub fn run_label(dir: &Path) -> String {
 }
 
 fn run_method(dir: &Path) -> Option<String> {
-    if let Ok(s) = crate::limits::read_json_file_bounded(&dir.join("ckpt").join("checkpoint.json"))
-    {
+    if let Ok(s) = crate::limits::read_json_file_bounded(
+        &dir.join(crate::checkpoint::layout::CKPT)
+            .join(crate::checkpoint::layout::META_FILE),
+    ) {
         if let Ok(v) = serde_json::from_str::<serde_json::Value>(&s) {
             if let Some(m) = v.get("method").and_then(|m| m.as_str()) {
                 return Some(m.to_string());

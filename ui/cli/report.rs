@@ -135,7 +135,11 @@ fn short_level(level: &str) -> String {
 }
 
 fn run_level(dir: &Path) -> Option<String> {
-    let s = lcsd::limits::read_json_file_bounded(&dir.join("ckpt").join("checkpoint.json")).ok()?;
+    let s = lcsd::limits::read_json_file_bounded(
+        &dir.join(lcsd::checkpoint::layout::CKPT)
+            .join(lcsd::checkpoint::layout::META_FILE),
+    )
+    .ok()?;
     let v: serde_json::Value = serde_json::from_str(&s).ok()?;
     v.get("data")?.get("level")?.as_str().map(short_level)
 }
