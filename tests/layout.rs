@@ -16,12 +16,7 @@ const PORTS: &[&str] = &["env/babyai/bot.rs", "env/babyai/levels.rs"];
 
 /// Files over the limit that are still to be split (paths under `src/`), with what splits them.
 /// Remove an entry when its file is split; never add one.
-const NOT_YET_SPLIT: &[(&str, &str)] = &[
-    // Issue 11 item 3: the session split by concern (load, rollout, browse, analysis, export).
-    ("session/state.rs", "issue 11 item 3"),
-    // Issue 11 item 3: the typed commands (parsing at the edge, one typed report per handler).
-    ("session/command.rs", "issue 11 item 3"),
-];
+const NOT_YET_SPLIT: &[(&str, &str)] = &[];
 
 /// Every `.rs` file below `dir`, as paths relative to it with `/` separators, sorted.
 fn rust_files(dir: &Path) -> Vec<String> {

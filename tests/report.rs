@@ -592,3 +592,205 @@ fn ragged_heatmap_inputs_are_errors_item1() {
         );
     }
 }
+
+/// Issue 12 item 8: the heatmap's margins are sized to its longest labels (measured with the
+/// glyph backend that draws them): longer word labels make it taller, longer code labels wider,
+/// by at least the extra text's width, so no label is clipped at the figure's edge; the colour
+/// bar's label names the unit.
+#[test]
+fn heatmap_margins_grow_with_label_length_item8() {
+    let base = heatmap(4, 6);
+    let (w0, h0) = heatmap_dimensions(&base).unwrap();
+    let mut long_words = base.clone();
+    long_words.cols[2] = "counterclockwise-extraordinarily".into();
+    let (w1, h1) = heatmap_dimensions(&long_words).unwrap();
+    assert!(
+        h1 >= h0 + 150,
+        "a 32-letter word needs ~200 px more: {h0} -> {h1}"
+    );
+    assert_eq!(w1, w0, "word labels are rotated: the width does not change");
+    let mut long_codes = base.clone();
+    long_codes.rows[0] = "z0 (the code chosen most often)".into();
+    let (w2, h2) = heatmap_dimensions(&long_codes).unwrap();
+    assert!(w2 >= w0 + 150, "{w0} -> {w2}");
+    assert_eq!(h2, h0);
+    // The figure still renders at its announced size with the long labels.
+    let (w, h, _) = decode(&heatmap_png_bytes(&long_words).unwrap());
+    assert_eq!((w, h), (w1, h1));
+    // PMI maps say their unit on the colour bar and in the title.
+    let m = lcsd::eval::SkillWordMap {
+        num_codes: 2,
+        words: vec!["and".into(), "red".into()],
+        counts: vec![vec![100, 100], vec![100, 0]],
+        skipped: 0,
+    };
+    let h = Heatmap::of_map("t", &m, lcsd::eval::MapNorm::Pmi);
+    assert_eq!(h.value_label, "PMI(code; word), bits");
+    assert!(
+        h.values[1][1] < 0.0 && h.values[0][1] > 0.0,
+        "{:?}",
+        h.values
+    );
+}
+
+/// The sample checkpoint on the sample dataset: `report heatmap --norm pmi`, `report
+/// embeddings` and `report compare` write their PNGs, and compare refuses (exit 2, naming the
+/// checkpoint and the difference) checkpoints of other levels or text encoders.
+#[test]
+fn cli_pmi_embeddings_and_compare_on_sample_data_item4() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).display().to_string();
+    let (ck, data) = ("sample_data/ckpt-gotoseq", "sample_data/gotoseq-100");
+
+    let o = lcsd(&[
+        "report",
+        "embeddings",
+        "--checkpoint",
+        ck,
+        "--data",
+        data,
+        "--sample",
+        "300",
+        "--seed",
+        "3",
+        "-o",
+        &d("emb.png"),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("(300 points, "), "{out}");
+    assert!(out.contains("of variance"), "{out}");
+    let (w, h, _) = decode_file(&dir.path().join("emb.png"));
+    assert!(w > 720 && h > 720);
+    // The seed fixes the sample: the same figure again.
+    let o = lcsd(&[
+        "report",
+        "embeddings",
+        "--checkpoint",
+        ck,
+        "--data",
+        data,
+        "--sample",
+        "300",
+        "--seed",
+        "3",
+        "-o",
+        &d("emb2.png"),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read(dir.path().join("emb.png")).unwrap(),
+        std::fs::read(dir.path().join("emb2.png")).unwrap()
+    );
+
+    let o = lcsd(&[
+        "report",
+        "compare",
+        "--checkpoint",
+        ck,
+        "--checkpoint",
+        ck,
+        "--data",
+        data,
+        "-o",
+        &d("cmp.png"),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.contains("perplexity") && out.contains("top-1"), "{out}");
+    let (cw, _, _) = decode_file(&dir.path().join("cmp.png"));
+    assert!(cw > 2 * 500, "two columns: {cw}");
+
+    // A copy trained "on another level", and one with another text encoder: refused.
+    let edit = |name: &str, f: &dyn Fn(&mut serde_json::Value)| {
+        let to = dir.path().join(name);
+        common::copy_dir(&common::root().join(ck), &to);
+        let meta = to.join("checkpoint.json");
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&meta).unwrap()).unwrap();
+        f(&mut v);
+        std::fs::write(&meta, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+        to.display().to_string()
+    };
+    let boss = edit("boss", &|v| {
+        v["data"]["level"] = "BabyAI-BossLevel-v0".into()
+    });
+    let o = lcsd(&[
+        "report",
+        "compare",
+        "--checkpoint",
+        ck,
+        "--checkpoint",
+        &boss,
+        "--data",
+        data,
+        "-o",
+        &d("no.png"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("cannot compare") && err.contains("boss") && err.contains("BossLevel"),
+        "{err}"
+    );
+    let enc = edit("enc", &|v| v["text_encoder"]["fingerprint"] = "0000".into());
+    let o = lcsd(&[
+        "report",
+        "compare",
+        "--checkpoint",
+        ck,
+        "--checkpoint",
+        &enc,
+        "--data",
+        data,
+        "-o",
+        &d("no.png"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("text encoder"), "{err}");
+    let o = lcsd(&[
+        "report",
+        "compare",
+        "--checkpoint",
+        ck,
+        "--data",
+        data,
+        "-o",
+        &d("no.png"),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exactly two"));
+    assert!(!dir.path().join("no.png").exists());
+
+    // The PMI heatmap of an evaluation's episodes, and `--norm all` writes all five.
+    std::fs::create_dir_all(dir.path().join("eval")).unwrap();
+    let eps: String = (0..30)
+        .map(|i| {
+            episode_line(
+                i,
+                if i % 2 == 0 {
+                    "go to the red ball"
+                } else {
+                    "open the blue door"
+                },
+                &[(i % 2) as u32; 4],
+            ) + "\n"
+        })
+        .collect();
+    std::fs::write(dir.path().join("eval/episodes.jsonl"), eps).unwrap();
+    let o = lcsd(&[
+        "report",
+        "heatmap",
+        "--episodes",
+        &d("eval/episodes.jsonl"),
+        "--norm",
+        "all",
+        "-o",
+        &d("map.png"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for n in ["raw", "per-code", "per-word", "lift", "pmi"] {
+        decode_file(&dir.path().join(format!("map-{n}.png")));
+    }
+}

@@ -221,7 +221,7 @@ fn the_worker_gives_the_same_outcomes_as_the_session() {
         .filter(|l| !lcsd::session::is_comment(l))
         .collect();
     for l in &lines {
-        w.submit(*l);
+        w.submit_line(l);
     }
     let mut got = Vec::new();
     let mut saw_ready = false;
@@ -787,4 +787,117 @@ fn golden_headless_transcript_on_the_sample_data() {
             want_cpu.trim()
         );
     }
+}
+
+/// `code N` in a headless script (what a click on a code in the GUI sends) on the bundled sample
+/// checkpoint and dataset: its report agrees with `codebook data` and with the dataset itself,
+/// text and JSON; a code the checkpoint does not have is an error naming the range.
+#[test]
+fn a_script_asks_where_the_dataset_uses_a_code_item3() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let ck = root.join("sample_data/ckpt-gotoseq");
+    let mut s = Session::new();
+    ok(&mut s, &format!("load checkpoint {}", q(&ck)));
+    ok(&mut s, &format!("load data {}", q(&sample_data())));
+    let counts: Vec<u64> =
+        serde_json::from_value(ok(&mut s, "codebook data")["stats"]["counts"].clone()).unwrap();
+    let top = (0..counts.len()).max_by_key(|&k| counts[k]).unwrap() as u32;
+    // What the dataset says, counted here from the per-step skills.
+    let skills = s.dataset_skill_ids(&mut |_| true).unwrap();
+    let ds = s.dataset().unwrap();
+    let mut per_instr = std::collections::BTreeMap::<String, u64>::new();
+    let mut episodes = 0;
+    for (ep, ks) in ds.iter().zip(&skills) {
+        let n = ks.iter().filter(|&&k| k == top).count() as u64;
+        if n > 0 {
+            episodes += 1;
+            *per_instr.entry(ep.instruction.to_string()).or_default() += n;
+        }
+    }
+    let (ck_arg, data_arg) = (
+        ck.to_string_lossy().into_owned(),
+        sample_data().to_string_lossy().into_owned(),
+    );
+    let args = [
+        "explore",
+        "--script",
+        "-",
+        "--json",
+        "--checkpoint",
+        &ck_arg,
+        "--data",
+        &data_arg,
+    ];
+    let (code, out, err) = lcsd_bin(&args, &format!("code {top}\ncode 999\n"));
+    assert_eq!(code, 1, "the last line fails: {err}");
+    let lines: Vec<Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let o = &lines[2];
+    assert_eq!(o["command"], format!("code {top}"));
+    assert_eq!(o["ok"], true, "{o}");
+    let d = &o["data"];
+    assert_eq!(d["code"], top);
+    assert_eq!(
+        d["steps"], counts[top as usize],
+        "the steps `codebook data` counts"
+    );
+    assert_eq!(d["total_steps"], counts.iter().sum::<u64>());
+    assert_eq!(d["episodes"], episodes);
+    assert_eq!(d["distinct_instructions"], per_instr.len());
+    let listed: Vec<(String, u64)> = serde_json::from_value(d["instructions"].clone()).unwrap();
+    assert!(!listed.is_empty());
+    for (text, n) in &listed {
+        assert_eq!(per_instr.get(text), Some(n), "{text}");
+    }
+    assert!(
+        listed.windows(2).all(|w| w[0].1 >= w[1].1),
+        "most steps first"
+    );
+    let runs: Vec<(usize, usize, usize)> = d["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let u = |k: &str| r[k].as_u64().unwrap() as usize;
+            (u("episode"), u("start"), u("len"))
+        })
+        .collect();
+    for &(e, start, len) in &runs {
+        assert!(len > 0 && skills[e][start..start + len].iter().all(|&k| k == top));
+    }
+    if d["total_runs"] == runs.len() {
+        assert_eq!(
+            runs.iter().map(|r| r.2 as u64).sum::<u64>(),
+            counts[top as usize]
+        );
+    }
+    // The text says the same.
+    let text: Vec<&str> = o["lines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_str().unwrap())
+        .collect();
+    assert!(
+        text[0].starts_with(&format!(
+            "code {top}: {} of {} dataset steps",
+            counts[top as usize],
+            counts.iter().sum::<u64>()
+        )),
+        "{text:?}"
+    );
+    assert!(text.iter().any(|l| l.ends_with(&listed[0].0)), "{text:?}");
+    // The same report through the library and the view.
+    let lib = ok(&mut s, &format!("code {top}"));
+    assert_eq!(&lib, d);
+    assert_eq!(s.view().code.map(|u| u.code), Some(top));
+    let bad = &lines[3];
+    assert_eq!(bad["ok"], false);
+    let msg = bad["data"]["error"].as_str().unwrap();
+    assert!(
+        msg.contains("code 999 does not exist") && msg.contains(&format!("{} codes", counts.len())),
+        "{msg}"
+    );
 }

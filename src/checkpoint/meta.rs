@@ -6,7 +6,8 @@
 use super::error::{CheckpointError, Result};
 use super::layout::{resolve_dir, META_FILE, MODEL_FILE, OPTIMIZER_FILE};
 use crate::model::Model;
-use crate::train::TrainConfig;
+// The training configuration is a leaf (it depends only on `model`), not the trainer.
+use crate::train::config::TrainConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 

@@ -26,6 +26,17 @@ fn rehash(ck: &Path) {
     std::fs::write(&path, v.to_string()).unwrap();
 }
 
+/// Replaces `run`'s weights by a fresh model of `cfg` and records their hash, so that only
+/// the shape checks can refuse them.
+fn replace_weights(run: &Path, cfg: &ModelConfig) {
+    let ck = run.join("ckpt");
+    Model::init(cfg, 0)
+        .unwrap()
+        .save(ck.join(MODEL_FILE))
+        .unwrap();
+    rehash(&ck);
+}
+
 fn edit_meta(ck: &Path, f: impl FnOnce(&mut serde_json::Value)) {
     let path = ck.join(META_FILE);
     let mut v: serde_json::Value =
@@ -144,11 +155,7 @@ fn bad_checkpoints_give_typed_errors_naming_the_file_item1() {
     let shapes = copy_run(root, "shapes");
     let mut cfg = ModelConfig::babyai(Method::Lcsd);
     cfg.text_dim = 64;
-    Model::init(&cfg, 0)
-        .unwrap()
-        .save(shapes.join("ckpt").join(MODEL_FILE))
-        .unwrap();
-    rehash(&shapes.join("ckpt"));
+    replace_weights(&shapes, &cfg);
     let e = open_err(&shapes);
     assert!(matches!(e, CheckpointError::Mismatch { .. }), "{e}");
     assert_eq!(e.path(), Some(shapes.join("ckpt").as_path()));
@@ -165,11 +172,7 @@ fn bad_checkpoints_give_typed_errors_naming_the_file_item1() {
     let lorel = copy_run(root, "lorel");
     let mut cfg = ModelConfig::lorel(Method::Lcsd);
     cfg.text_dim = 384;
-    Model::init(&cfg, 0)
-        .unwrap()
-        .save(lorel.join("ckpt").join(MODEL_FILE))
-        .unwrap();
-    rehash(&lorel.join("ckpt"));
+    replace_weights(&lorel, &cfg);
     let e = open_err(&lorel);
     assert!(matches!(e, CheckpointError::Mismatch { .. }), "{e}");
     let m = e.to_string();
@@ -197,11 +200,7 @@ fn session_eval_and_check_reject_a_bad_checkpoint_alike_item1() {
     let lorel = copy_run(tmp.path(), "lorel");
     let mut cfg = ModelConfig::lorel(Method::Lcsd);
     cfg.text_dim = 384;
-    Model::init(&cfg, 0)
-        .unwrap()
-        .save(lorel.join("ckpt").join(MODEL_FILE))
-        .unwrap();
-    rehash(&lorel.join("ckpt"));
+    replace_weights(&lorel, &cfg);
     let enc = copy_run(tmp.path(), "encoder");
     edit_meta(&enc.join("ckpt"), |v| {
         v["text_encoder"]["fingerprint"] = "0".repeat(64).into()

@@ -8,7 +8,8 @@ use super::stats::{
     codebook_stats, count_codes, retrieval, CodebookStats, Retrieval, SkillWordMap, StopWords,
 };
 use crate::checkpoint::{check_babyai_spaces, Checkpoint};
-use crate::data::Dataset;
+use crate::data::{Dataset, EpisodeView};
+use crate::model::obs::ObsFeatures;
 use crate::model::{Policy, SkillId};
 use crate::text::EmbeddingCache;
 use candle_core::{Device, Tensor};
@@ -19,14 +20,18 @@ use std::path::Path;
 /// Sequences per decoder call.
 const RECON_BATCH: usize = 1024;
 
-fn no_skills(policy: &Policy) -> EvalError {
+pub(crate) fn no_skills(policy: &Policy) -> EvalError {
     EvalError::NotApplicable(format!(
         "{} has no skills (no skill encoder or codebook)",
         policy.cfg.method
     ))
 }
 
-fn check_dataset(policy: &Policy, cache: &EmbeddingCache, dataset: &Dataset) -> Result<()> {
+pub(crate) fn check_dataset(
+    policy: &Policy,
+    cache: &EmbeddingCache,
+    dataset: &Dataset,
+) -> Result<()> {
     if dataset.is_empty() {
         return Err(EvalError::Empty(format!(
             "{}: the dataset has no episodes",
@@ -57,33 +62,50 @@ pub fn dataset_skills(
     }
     check_dataset(policy, cache, dataset)?;
     let features = policy.cfg.obs.build();
-    let (s, l) = (policy.cfg.state_dim, policy.cfg.text_dim);
     let mut out = Vec::with_capacity(dataset.len_episodes());
     for ep in dataset.iter() {
-        let t = ep.len();
-        if t == 0 {
-            out.push(Vec::new());
-            continue;
-        }
-        let obs = features
-            .minigrid_vec(ep.images, ep.directions)
-            .map_err(|e| {
-                EvalError::Mismatch(format!(
-                    "{}: episode {}: {e}",
-                    dataset.dir().display(),
-                    ep.index
-                ))
-            })?;
-        let emb = cache.get(ep.instruction)?;
-        let mut text = Vec::with_capacity(t * l);
-        for _ in 0..t {
-            text.extend_from_slice(&emb);
-        }
-        let obs = Tensor::from_vec(obs, (t, s), &Device::Cpu)?; // (T, S)
-        let text = Tensor::from_vec(text, (t, l), &Device::Cpu)?; // (T, L)
-        out.push(policy.episode_skills(&obs, &text)?);
+        out.push(
+            match episode_inputs(policy, &*features, dataset, cache, &ep)? {
+                Some((obs, text)) => policy.episode_skills(&obs, &text)?,
+                None => Vec::new(),
+            },
+        );
     }
     Ok(out)
+}
+
+/// The skill encoder's inputs for one episode of `dataset`: its observations (T, S) and its
+/// instruction's embedding at every step (T, L); `None` for an episode without steps. The
+/// dataset must have passed [`check_dataset`].
+pub(crate) fn episode_inputs(
+    policy: &Policy,
+    features: &dyn ObsFeatures,
+    dataset: &Dataset,
+    cache: &EmbeddingCache,
+    ep: &EpisodeView<'_>,
+) -> Result<Option<(Tensor, Tensor)>> {
+    let (s, l) = (policy.cfg.state_dim, policy.cfg.text_dim);
+    let t = ep.len();
+    if t == 0 {
+        return Ok(None);
+    }
+    let obs = features
+        .minigrid_vec(ep.images, ep.directions)
+        .map_err(|e| {
+            EvalError::Mismatch(format!(
+                "{}: episode {}: {e}",
+                dataset.dir().display(),
+                ep.index
+            ))
+        })?;
+    let emb = cache.get(ep.instruction)?;
+    let mut text = Vec::with_capacity(t * l);
+    for _ in 0..t {
+        text.extend_from_slice(&emb);
+    }
+    let obs = Tensor::from_vec(obs, (t, s), &Device::Cpu)?; // (T, S)
+    let text = Tensor::from_vec(text, (t, l), &Device::Cpu)?; // (T, L)
+    Ok(Some((obs, text)))
 }
 
 fn skill_stats_of(

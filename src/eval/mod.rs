@@ -2,6 +2,9 @@
 //! seeds, success rates with confidence intervals, codebook statistics, LISA's skill-word map
 //! and its mutual information, and language-reconstruction retrieval.
 //!
+//! * [`embedding`]: a seeded sample of the skill encoder's outputs and the codebook's vectors
+//!   ([`encoder_sample`]), for the 2-D embedding view.
+//! * [`pmi`]: lift and PMI of the skill-word map (the `lift` and `pmi` [`MapNorm`]s).
 //! * [`stats`]: the arithmetic (codebook usage and collapse, the skill-word map, MI, retrieval,
 //!   the Wilson interval), on plain counts and vectors.
 //! * [`step`]: one batched rollout step ([`step_batch`]) and how an episode ends
@@ -18,7 +21,9 @@
 //! Checkpoints are opened by [`crate::checkpoint::Checkpoint::open`].
 
 pub mod dataset;
+pub mod embedding;
 pub mod error;
+pub mod pmi;
 pub mod records;
 pub mod rephrase;
 pub mod rollout;
@@ -29,6 +34,7 @@ pub mod step;
 pub use dataset::{
     dataset_report, dataset_skill_stats, dataset_skills, language_report, DatasetReport,
 };
+pub use embedding::{encoder_sample, EncodedStep, EncoderSample};
 pub use error::EvalError;
 pub use records::{
     cap_result, lisa_cap_for, longest_episode, read_episodes, read_summary, skill_stats,

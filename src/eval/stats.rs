@@ -266,17 +266,31 @@ pub enum MapNorm {
     PerCode,
     /// Each word's column sums to 1: how a word spreads over the codes.
     PerWord,
+    /// P(word | code) / P(word): how much more often a word occurs under a code than overall
+    /// ([`super::pmi::lift`]).
+    Lift,
+    /// log₂ of the lift in bits, floored, with a minimum count ([`super::pmi::pmi_bits`]): the
+    /// words that belong to a code, not the frequent ones.
+    Pmi,
 }
 
 impl MapNorm {
-    pub const ALL: [MapNorm; 3] = [MapNorm::Raw, MapNorm::PerCode, MapNorm::PerWord];
+    pub const ALL: [MapNorm; 5] = [
+        MapNorm::Raw,
+        MapNorm::PerCode,
+        MapNorm::PerWord,
+        MapNorm::Lift,
+        MapNorm::Pmi,
+    ];
 
-    /// `"raw"`, `"per-code"` or `"per-word"`.
+    /// `"raw"`, `"per-code"`, `"per-word"`, `"lift"` or `"pmi"`.
     pub fn name(self) -> &'static str {
         match self {
             MapNorm::Raw => "raw",
             MapNorm::PerCode => "per-code",
             MapNorm::PerWord => "per-word",
+            MapNorm::Lift => "lift",
+            MapNorm::Pmi => "pmi",
         }
     }
 }
@@ -294,7 +308,11 @@ impl FromStr for MapNorm {
             .into_iter()
             .find(|n| n.name() == s)
             .ok_or_else(|| {
-                format!("unknown normalisation '{s}' (expected raw, per-code or per-word)")
+                let names: Vec<&str> = MapNorm::ALL.iter().map(|n| n.name()).collect();
+                format!(
+                    "unknown normalisation '{s}' (expected {})",
+                    names.join(", ")
+                )
             })
     }
 }
@@ -384,8 +402,9 @@ impl SkillWordMap {
     }
 
     /// The map as f64 values, `[code][word]`: raw counts, or each code row summing to 1
-    /// (`PerCode`), or each word column summing to 1 (`PerWord`). Rows or columns with no count
-    /// stay all zero.
+    /// (`PerCode`), or each word column summing to 1 (`PerWord`), or lift / PMI against the
+    /// words' overall frequency ([`super::pmi`]). Rows or columns with no count stay all zero
+    /// (at chance for lift and PMI).
     pub fn normalised(&self, norm: MapNorm) -> Vec<Vec<f64>> {
         let mut out: Vec<Vec<f64>> = self
             .counts
@@ -410,6 +429,8 @@ impl SkillWordMap {
                     }
                 }
             }
+            MapNorm::Lift => out = super::pmi::lift(&out),
+            MapNorm::Pmi => out = super::pmi::pmi_bits(&out),
         }
         out
     }

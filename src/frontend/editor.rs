@@ -2,6 +2,95 @@
 //! insertion and deletion, the history of submitted lines (Up/Down) and Tab completion through
 //! a hook (the session's `complete`). The TUI drives every edit through it; the GUI lets its
 //! text box edit [`LineEditor::text_mut`] and uses the history, completion and submission.
+//!
+//! The history outlives the explorer in a [`HistoryFile`] (one line per entry, oldest first,
+//! at most [`MAX_HISTORY`] entries, rewritten atomically after each submitted line).
+
+use std::path::{Path, PathBuf};
+
+/// The most lines the history keeps (in memory and in its file); older ones are dropped.
+pub const MAX_HISTORY: usize = 1000;
+
+/// The largest history file read: [`MAX_HISTORY`] lines of the longest script line.
+const MAX_HISTORY_FILE_BYTES: u64 = 4 << 20;
+
+/// The file the command history is kept in between runs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct HistoryFile {
+    pub path: PathBuf,
+}
+
+impl HistoryFile {
+    /// Where the history lives: `$LCSD_HISTORY` (a file path) if set, else
+    /// `$XDG_STATE_HOME/lcsd/history`, else `~/.local/state/lcsd/history`; `None` when none of
+    /// these variables is set.
+    pub fn default_location() -> Option<HistoryFile> {
+        let var = |k: &str| {
+            std::env::var_os(k)
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        };
+        Self::locate(var("LCSD_HISTORY"), var("XDG_STATE_HOME"), var("HOME"))
+    }
+
+    /// [`HistoryFile::default_location`] from the variables' values.
+    pub fn locate(
+        lcsd_history: Option<PathBuf>,
+        xdg_state_home: Option<PathBuf>,
+        home: Option<PathBuf>,
+    ) -> Option<HistoryFile> {
+        let path = lcsd_history
+            .or_else(|| xdg_state_home.map(|d| d.join("lcsd/history")))
+            .or_else(|| home.map(|h| h.join(".local/state/lcsd/history")))?;
+        Some(HistoryFile { path })
+    }
+
+    /// The lines kept in the file, oldest first, at most [`MAX_HISTORY`] (the newest). A missing
+    /// file is an empty history; an unreadable, oversized or non-UTF-8 one is an error that
+    /// names the file.
+    pub fn load(&self) -> Result<Vec<String>, String> {
+        let text = match crate::limits::read_to_string_bounded(
+            &self.path,
+            MAX_HISTORY_FILE_BYTES,
+            "the history file's limit of 4 MiB",
+        ) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => {
+                return Err(format!(
+                    "{}: reading the command history: {e}",
+                    self.path.display()
+                ))
+            }
+        };
+        let lines: Vec<String> = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .map(str::to_string)
+            .collect();
+        Ok(lines[lines.len().saturating_sub(MAX_HISTORY)..].to_vec())
+    }
+
+    /// Writes `lines` (their newest [`MAX_HISTORY`]) atomically, creating the folder.
+    pub fn save(&self, lines: &[String]) -> Result<(), String> {
+        let fail = |e: &dyn std::fmt::Display| {
+            format!("{}: saving the command history: {e}", self.path.display())
+        };
+        let dir = crate::tmpfile::parent(&self.path);
+        std::fs::create_dir_all(dir).map_err(|e| fail(&e))?;
+        let mut text = String::new();
+        for l in &lines[lines.len().saturating_sub(MAX_HISTORY)..] {
+            text.push_str(l);
+            text.push('\n');
+        }
+        crate::tmpfile::write_atomic(&self.path, text.as_bytes()).map_err(|e| fail(&e))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
 
 /// A line being typed, with the lines submitted before it.
 #[derive(Clone, Debug, Default)]
@@ -46,6 +135,20 @@ impl LineEditor {
     /// Submitted lines, oldest first.
     pub fn history(&self) -> &[String] {
         &self.history
+    }
+
+    /// Replaces the history (e.g. with a [`HistoryFile`]'s lines), keeping the newest
+    /// [`MAX_HISTORY`] lines; browsing starts afresh.
+    pub fn set_history(&mut self, lines: Vec<String>) {
+        self.history = lines;
+        let extra = self.history.len().saturating_sub(MAX_HISTORY);
+        self.history.drain(..extra);
+        self.history_pos = None;
+    }
+
+    /// Which of [`LineEditor::completions`] the line shows (`None` when none is offered).
+    pub fn completion_index(&self) -> Option<usize> {
+        (!self.completions.is_empty()).then_some(self.completion_index)
     }
 
     /// The candidates offered by the last Tab (empty when none are).
@@ -194,6 +297,8 @@ impl LineEditor {
         }
         if self.history.last().map(String::as_str) != Some(t) {
             self.history.push(t.to_string());
+            let extra = self.history.len().saturating_sub(MAX_HISTORY);
+            self.history.drain(..extra);
         }
         Some(t.to_string())
     }
@@ -297,6 +402,64 @@ mod tests {
     }
 
     #[test]
+    fn the_history_file_is_found_bounded_and_survives_bad_content_item3() {
+        let p = |s: &str| Some(PathBuf::from(s));
+        let at = |h: Option<HistoryFile>| h.map(|h| h.path);
+        assert_eq!(
+            at(HistoryFile::locate(p("/t/h"), p("/x"), p("/home/u"))),
+            p("/t/h")
+        );
+        assert_eq!(
+            at(HistoryFile::locate(None, p("/x"), p("/home/u"))),
+            p("/x/lcsd/history")
+        );
+        assert_eq!(
+            at(HistoryFile::locate(None, None, p("/home/u"))),
+            p("/home/u/.local/state/lcsd/history")
+        );
+        assert_eq!(HistoryFile::locate(None, None, None), None);
+        let dir = tempfile::tempdir().unwrap();
+        let h = HistoryFile {
+            path: dir.path().join("state/lcsd/history"),
+        };
+        assert_eq!(
+            h.load().unwrap(),
+            Vec::<String>::new(),
+            "no file yet: empty"
+        );
+        let many: Vec<String> = (0..MAX_HISTORY + 5).map(|i| format!("seed {i}")).collect();
+        h.save(&many).unwrap();
+        let back = h.load().unwrap();
+        assert_eq!(back.len(), MAX_HISTORY);
+        assert_eq!(back[0], "seed 5", "the oldest lines are dropped");
+        let leftovers: Vec<_> = std::fs::read_dir(h.path.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(leftovers, ["history"], "no temporary file is left");
+        let mut e = LineEditor::new();
+        e.set_history(back);
+        e.set("status");
+        e.submit();
+        assert_eq!(e.history().len(), MAX_HISTORY, "bounded in memory too");
+        assert_eq!(e.history().last().unwrap(), "status");
+        std::fs::write(&h.path, b"seed 1\n\xff\xfe broken\n").unwrap();
+        let err = h.load().unwrap_err();
+        assert!(err.contains("history") && err.contains("UTF-8"), "{err}");
+        let folder = HistoryFile {
+            path: dir.path().to_path_buf(),
+        };
+        assert!(folder
+            .load()
+            .unwrap_err()
+            .contains("reading the command history"));
+        assert!(
+            folder.save(&many).is_err(),
+            "a folder is not a history file"
+        );
+    }
+
+    #[test]
     fn tab_completes_then_cycles_item4() {
         let cands = |_: &str| vec!["load checkpoint".to_string(), "load data".to_string()];
         let mut e = typed("load ");
@@ -307,7 +470,9 @@ mod tests {
         e.tab(|_| unreachable!(), true);
         assert_eq!(e.text(), "load checkpoint");
         assert_eq!(e.completions().len(), 2);
+        assert_eq!(e.completion_index(), Some(0));
         e.insert('x');
+        assert_eq!(e.completion_index(), None);
         assert!(e.completions().is_empty(), "typing ends the cycle");
         let mut e = typed("lo");
         e.tab(|_| vec!["load".into()], false);

@@ -58,23 +58,37 @@ pub struct Policy {
 }
 
 impl Policy {
+    fn encoder_and_codebook(&self) -> Result<(&SkillEncoder, &Tensor)> {
+        match (&self.encoder, &self.codebook) {
+            (Some(e), Some(c)) => Ok((e, c)),
+            _ => Err(ModelError::config(
+                "method",
+                format!("{} has no skills", self.cfg.method),
+            )),
+        }
+    }
+
+    /// The skill encoder's continuous outputs before quantisation: `obs` (B, S), `text` (B, L)
+    /// -> B rows of `skill_dim` values, flat (row-major).
+    pub fn encode(&self, obs: &Tensor, text: &Tensor) -> Result<Vec<f32>> {
+        let (enc, _) = self.encoder_and_codebook()?;
+        let text = (text * self.cfg.text_input_scale() as f64)?;
+        Ok(enc
+            .forward_parts(obs, &text)? // (B, skill_dim)
+            .flatten_all()?
+            .to_vec1::<f32>()?)
+    }
+
+    /// The codebook's vectors: `num_codes` rows of `skill_dim` values, flat (row-major).
+    pub fn code_vectors(&self) -> Result<Vec<f32>> {
+        let (_, cb) = self.encoder_and_codebook()?;
+        Ok(cb.flatten_all()?.to_vec1::<f32>()?)
+    }
+
     /// Nearest code of each row: `obs` (B, S), `text` (B, L) -> B skills (no holding).
     pub fn skills(&self, obs: &Tensor, text: &Tensor) -> Result<Vec<SkillId>> {
-        let (enc, cb) = match (&self.encoder, &self.codebook) {
-            (Some(e), Some(c)) => (e, c),
-            _ => {
-                return Err(ModelError::config(
-                    "method",
-                    format!("{} has no skills", self.cfg.method),
-                ))
-            }
-        };
-        let text = (text * self.cfg.text_input_scale() as f64)?;
-        let z = enc
-            .forward_parts(obs, &text)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
-        let codes = cb.flatten_all()?.to_vec1::<f32>()?;
+        let z = self.encode(obs, text)?;
+        let codes = self.code_vectors()?;
         Ok(nearest_codes(&z, &codes, self.cfg.skill_dim)
             .into_iter()
             .map(SkillId)

@@ -25,11 +25,16 @@ pub fn codebook_png(path: &Path, c: &CodebookChart) -> Result<(), ReportError> {
 
 /// Renders `c` into PNG bytes (what [`codebook_png`] writes).
 pub fn codebook_png_bytes(c: &CodebookChart) -> Result<Vec<u8>, ReportError> {
+    codebook_canvas(c)?.to_png()
+}
+
+/// Renders `c` onto a canvas of its own size (a figure, or a part of the comparison figure).
+pub(crate) fn codebook_canvas(c: &CodebookChart) -> Result<Canvas, ReportError> {
     validate(c)?;
     let l = Layout::new(c);
     let mut canvas = Canvas::new(l.width, l.height)?;
     canvas.draw(|root| draw(root, c, &l))?;
-    canvas.to_png()
+    Ok(canvas)
 }
 
 /// The pixel size `codebook_png` gives `c`.

@@ -17,6 +17,8 @@ impl From<MapNorm> for MatrixNorm {
             MapNorm::Raw => MatrixNorm::Raw,
             MapNorm::PerCode => MatrixNorm::PerRow,
             MapNorm::PerWord => MatrixNorm::PerCol,
+            MapNorm::Lift => MatrixNorm::Lift,
+            MapNorm::Pmi => MatrixNorm::Pmi,
         }
     }
 }
@@ -102,11 +104,16 @@ pub fn heatmap_png(path: &Path, h: &Heatmap) -> Result<(), ReportError> {
 
 /// Renders `h` into PNG bytes (what [`heatmap_png`] writes).
 pub fn heatmap_png_bytes(h: &Heatmap) -> Result<Vec<u8>, ReportError> {
+    heatmap_canvas(h)?.to_png()
+}
+
+/// Renders `h` onto a canvas of its own size (a figure, or a part of the comparison figure).
+pub(crate) fn heatmap_canvas(h: &Heatmap) -> Result<Canvas, ReportError> {
     validate(h)?;
     let l = Layout::new(h);
     let mut canvas = Canvas::new(l.width, l.height)?;
     canvas.draw(|root| draw(root, h, &l))?;
-    canvas.to_png()
+    Ok(canvas)
 }
 
 /// The pixel size `heatmap_png` gives `h` (it grows with the number of rows and columns and the

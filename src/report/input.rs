@@ -30,6 +30,10 @@ pub enum MatrixNorm {
     PerRow,
     /// Each column divided by its sum: P(code | word).
     PerCol,
+    /// P(col | row) / P(col), [`crate::eval::pmi::lift`].
+    Lift,
+    /// log₂ of the lift in bits, [`crate::eval::pmi::pmi_bits`].
+    Pmi,
 }
 
 impl MatrixNorm {
@@ -39,6 +43,8 @@ impl MatrixNorm {
             MatrixNorm::Raw => "count",
             MatrixNorm::PerRow => "P(word | code)",
             MatrixNorm::PerCol => "P(code | word)",
+            MatrixNorm::Lift => "lift = P(word | code) / P(word)",
+            MatrixNorm::Pmi => "PMI(code; word), bits",
         }
     }
 
@@ -48,14 +54,19 @@ impl MatrixNorm {
             MatrixNorm::Raw => "raw counts",
             MatrixNorm::PerRow => "normalised per code",
             MatrixNorm::PerCol => "normalised per word",
+            MatrixNorm::Lift => "lift over the word's overall frequency",
+            MatrixNorm::Pmi => "pointwise mutual information",
         }
     }
 }
 
-/// `values` normalised as `norm` says; a row or column summing to zero stays zero.
+/// `values` normalised as `norm` says; a row or column summing to zero stays zero (at chance
+/// for lift and PMI).
 pub fn normalise_matrix(values: &[Vec<f64>], norm: MatrixNorm) -> Vec<Vec<f64>> {
     match norm {
         MatrixNorm::Raw => values.to_vec(),
+        MatrixNorm::Lift => crate::eval::pmi::lift(values),
+        MatrixNorm::Pmi => crate::eval::pmi::pmi_bits(values),
         MatrixNorm::PerRow => values
             .iter()
             .map(|r| {

@@ -27,20 +27,28 @@
 //! ```
 
 mod codebook;
+mod compare;
 mod curves;
+mod embedding;
 mod glyphs;
 mod heatmap;
 pub mod input;
 mod render;
+mod scatter;
 pub mod snapshots;
+mod title;
 
 pub use codebook::{codebook_dimensions, codebook_png, codebook_png_bytes};
+pub use compare::{comparable, compare_png, compare_png_bytes, CompareColumn, COMPARE_WORDS};
 pub use curves::{
     curve_keys, curves_dimensions, curves_png, curves_png_bytes, run_curves, run_curves_of,
     run_label,
 };
+pub use embedding::{pca, EmbeddedCode, EmbeddedPoint, Embedding, Pca};
 pub use heatmap::{heatmap_dimensions, heatmap_png, heatmap_png_bytes};
 pub use input::{normalise_matrix, MatrixNorm};
+pub use scatter::{embedding_png, embedding_png_bytes};
+pub use title::{short_level, FigureTitle};
 
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;

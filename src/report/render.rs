@@ -116,6 +116,19 @@ impl Canvas {
         Canvas { w, h, buf }
     }
 
+    /// Copies `other` onto this canvas with its top-left corner at `(x, y)`, clipped.
+    pub fn blit(&mut self, other: &Canvas, x: u32, y: u32) {
+        if x >= self.w {
+            return;
+        }
+        for row in 0..other.h.min(self.h.saturating_sub(y)) {
+            let n = other.w.min(self.w.saturating_sub(x)) as usize * 3;
+            let src = (row * other.w) as usize * 3;
+            let dst = ((y + row) * self.w + x) as usize * 3;
+            self.buf[dst..dst + n].copy_from_slice(&other.buf[src..src + n]);
+        }
+    }
+
     pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
         let mut out = Vec::new();
         {

@@ -9,7 +9,7 @@
 //! does not pass a threshold the policy does not reach. The report carries its overall verdict
 //! and the list of failed checks, and renders as text lines, JSON or JUnit XML.
 
-use super::state::episode_skill_ids;
+use super::browse::episode_skill_ids;
 use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
 use crate::env::babyai::Level;
@@ -417,7 +417,7 @@ pub fn run_with_progress(
                 .ok_or("embedding cache lost an entry")?;
             all.push(
                 episode_skill_ids(&c, &ep, &emb)
-                    .map_err(|e| format!("{}: episode {i}: {}", ds.dir().display(), e.0))?,
+                    .map_err(|e| format!("{}: episode {i}: {e}", ds.dir().display()))?,
             );
         }
         data_skills = Some(all);

@@ -22,10 +22,19 @@
 //! callback; [`Worker`] runs a session on its own thread so a UI stays responsive.
 //! Nothing here depends on a UI library.
 
+mod analysis;
+mod browse;
 pub mod check;
+mod code;
 mod command;
-mod gui_support;
+mod error;
+mod export;
+mod load;
+mod parse;
+mod play;
+mod reports;
 mod rollout;
+mod spec;
 mod state;
 mod view;
 mod worker;
@@ -33,13 +42,20 @@ mod worker;
 #[cfg(test)]
 mod tests;
 
+pub use code::{code_usage, CodeRun, CodeUsage};
 pub use command::{
-    complete, help_text, is_comment, parse, quote, tokenize, CodeSource, Command, CommandSpec,
-    EpisodeTarget, Focus, Form, FrameTarget, ParseError, SamplerChoice, COMMANDS, MAX_DDIM_STEPS,
+    quote, CodeSource, Command, EpisodeTarget, Focus, FrameTarget, SamplerChoice, MAX_DDIM_STEPS,
     MAX_STEP_COUNT,
 };
-pub use gui_support::{code_usage, CodeRun, CodeUsage};
+pub use error::SessionError;
+pub use parse::{is_comment, parse, tokenize, Input, ParseError};
+pub use reports::{
+    CodeWords, CodebookExport, EpisodeReport, FrameReport, HeatmapExport, HelpReport, InstrReport,
+    LevelReport, LoadCheckpointReport, LoadDataReport, MapSummary, QuitReport, ResetReport,
+    SamplerReport, SeedReport, ShowReport, SkillsReport, SnapshotReport, StatusReport, StepReport,
+};
 pub use rollout::{Replay, Rollout, StepRecord};
+pub use spec::{complete, help_text, CommandSpec, Form, COMMANDS};
 pub use state::{
     CheckpointInfo, CodebookReport, DataInfo, EpisodeBrowse, EpisodeSummary, MapReport,
     ReconReport, Session, SessionView,

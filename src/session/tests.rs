@@ -66,6 +66,8 @@ fn parses_every_form_of_the_table() {
         ("skills", Command::Skills),
         ("recon", Command::Recon),
         ("map", Command::Map),
+        ("code 7", Command::Code(7)),
+        ("CODE 0", Command::Code(0)),
         (
             "export heatmap out/map.png",
             Command::ExportHeatmap {
@@ -271,6 +273,7 @@ fn command_strategy() -> impl Strategy<Value = Command> {
         Just(Command::Skills),
         Just(Command::Recon),
         Just(Command::Map),
+        any::<u32>().prop_map(Command::Code),
         (path_strategy(), norm).prop_map(|(path, norm)| Command::ExportHeatmap { path, norm }),
         path_strategy().prop_map(Command::ExportCodebook),
         path_strategy().prop_map(Command::SaveSnapshot),

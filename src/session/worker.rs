@@ -1,14 +1,15 @@
-//! A session on its own thread: a UI submits command lines and receives progress and outcomes
+//! A session on its own thread: a UI submits [`Command`]s (or lines it parses on its own side,
+//! [`Worker::submit_line`]: text is parsed once, at the edge) and receives progress and outcomes
 //! (with a fresh [`SessionView`] to draw) over channels, so that loading a checkpoint, a long
 //! `run` or a `map` over a large dataset never freezes it. Commands run one at a time in the
-//! order submitted, through [`Session::apply_line_with`], exactly as a script runs them.
+//! order submitted, through [`Session::apply_input_with`], exactly as a script runs them.
 //!
 //! Between commands, in the same order, it also runs a front end's read-only tasks
 //! ([`Worker::run_task`]: the GUI's questions about the loaded data), with the same progress
 //! reports and cancelling. A wake callback, called after every event, lets a UI that sleeps
 //! between frames redraw.
 
-use super::{Outcome, Progress, Session, SessionView};
+use super::{Command, Input, Outcome, Progress, Session, SessionView};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError, Sender};
 use std::sync::Arc;
@@ -39,7 +40,7 @@ pub enum WorkerEvent {
 type Task = Box<dyn FnOnce(&mut Session, &mut dyn FnMut(&Progress) -> bool) + Send>;
 
 enum Job {
-    Line(String),
+    Input(Input),
     Task(Task),
 }
 
@@ -85,9 +86,10 @@ impl Worker {
                         !flag.load(Ordering::SeqCst)
                     };
                     match job {
-                        Job::Line(line) => {
+                        Job::Input(input) => {
+                            let line = input.line();
                             send(WorkerEvent::Started { line: line.clone() });
-                            let outcome = session.apply_line_with(&line, &mut on_progress);
+                            let outcome = session.apply_input_with(input, &mut on_progress);
                             let view = Box::new(session.view());
                             if !send(WorkerEvent::Finished {
                                 line,
@@ -129,10 +131,22 @@ impl Worker {
         }
     }
 
-    /// Queues a command line.
-    pub fn submit(&mut self, line: impl Into<String>) {
+    /// Queues a command.
+    pub fn submit(&mut self, cmd: Command) {
+        self.submit_input(Input::Command(cmd));
+    }
+
+    /// Parses `line` here, on the caller's thread, and queues what it is: a command, or a
+    /// comment or a line that is not a command, which give the outcome (and log entry) that
+    /// [`Session::apply_line`] gives them, in their turn.
+    pub fn submit_line(&mut self, line: &str) {
+        self.submit_input(Input::read(line));
+    }
+
+    /// Queues a line parsed at the edge ([`Input::read`]).
+    pub fn submit_input(&mut self, input: Input) {
         if let Some(tx) = &self.tx {
-            if tx.send(Job::Line(line.into())).is_ok() {
+            if tx.send(Job::Input(input)).is_ok() {
                 self.pending += 1;
             }
         }
@@ -201,10 +215,10 @@ mod tests {
             w2.fetch_add(1, Ordering::SeqCst);
         });
         let (tx, rx) = channel();
-        w.submit("seed 5");
+        w.submit(Command::Seed(5));
         let tx2 = tx.clone();
         assert!(w.run_task(move |s, _| tx2.send(s.view().seed).unwrap()));
-        w.submit("seed 6");
+        w.submit_line("seed 6");
         assert!(w.run_task(move |s, _| tx.send(s.view().seed).unwrap()));
         let got: Vec<u64> = (0..2)
             .map(|_| rx.recv_timeout(Duration::from_secs(30)).unwrap())

@@ -9,7 +9,10 @@ use lcsd::eval::{
     SkillWordMap, StopWords, SUMMARY_FILE,
 };
 use lcsd::report::input::{read_counts_json, read_matrix_json};
-use lcsd::report::{codebook_png, curves_png, heatmap_png, CodebookChart, Heatmap};
+use lcsd::report::{
+    codebook_png, comparable, compare_png, curves_png, embedding_png, heatmap_png, CodebookChart,
+    CompareColumn, Embedding, FigureTitle, Heatmap,
+};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -24,6 +27,50 @@ pub enum ReportCmd {
     /// Success of runs' evaluated weight snapshots against optimizer steps and training minutes
     /// (`lcsd train --snapshot-every N`, then `lcsd eval` of each RUN/snapshots/iter-N).
     Snapshots(CurvesArgs),
+    /// A 2-D projection (PCA) of the codebook vectors and a seeded sample of the skill encoder's
+    /// outputs on a dataset, coloured by code, dead codes marked: the picture of index collapse.
+    Embeddings(EmbeddingsArgs),
+    /// Two checkpoints on one dataset side by side in one PNG: codebook usage, perplexity, MI,
+    /// retrieval and the skill-word map (PMI).
+    Compare(CompareArgs),
+}
+
+#[derive(Args)]
+pub struct EmbeddingsArgs {
+    /// The checkpoint (a run folder or its ckpt/).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The dataset whose demonstrations are encoded.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output PNG.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Encoder outputs to sample (skill-choosing steps, uniformly).
+    #[arg(long, default_value_t = 2000)]
+    pub sample: usize,
+    /// The sample's seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Figure title (default: method, level, checkpoint and data).
+    #[arg(long)]
+    pub title: Option<String>,
+}
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// The two checkpoints, in column order: --checkpoint A --checkpoint B.
+    #[arg(long, num_args = 1, required = true)]
+    pub checkpoint: Vec<PathBuf>,
+    /// The dataset both are measured on (the level they were trained on).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output PNG.
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Figure title (default: level, data and episodes).
+    #[arg(long)]
+    pub title: Option<String>,
 }
 
 #[derive(Args)]
@@ -66,10 +113,13 @@ pub struct Source {
 pub struct HeatmapArgs {
     #[command(flatten)]
     pub source: Source,
-    /// Output PNG (with --norm all: NAME-raw.png, NAME-per-code.png, NAME-per-word.png).
+    /// Output PNG (with --norm all: NAME-raw.png, NAME-per-code.png, NAME-per-word.png,
+    /// NAME-lift.png, NAME-pmi.png).
     #[arg(short, long)]
     pub out: PathBuf,
-    /// raw (counts), per-code (P(word | code)), per-word (P(code | word)) or all three.
+    /// raw (counts), per-code (P(word | code)), per-word (P(code | word)), lift (P(word | code) /
+    /// P(word)), pmi (log2 of the lift in bits: the words that belong to a code, not the frequent
+    /// ones; rows and columns under 20 counts at 0, zero counts at -4 bits) or all.
     #[arg(long, default_value = "raw")]
     pub norm: String,
     /// Stop words for --episodes, separated by commas (default: SPEC.md §6's for the level).
@@ -111,6 +161,8 @@ pub fn run(cmd: ReportCmd) -> Result<ExitCode> {
         ReportCmd::Heatmap(a) => heatmap(a),
         ReportCmd::Codebook(a) => codebook(a),
         ReportCmd::Snapshots(a) => snapshots(a),
+        ReportCmd::Embeddings(a) => embeddings(a),
+        ReportCmd::Compare(a) => compare(a),
     }
 }
 
@@ -124,16 +176,6 @@ fn ensure_parent(out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// A short level name: `BabyAI-GoToSeq-v0` -> `GoToSeq`.
-fn short_level(level: &str) -> String {
-    level
-        .trim_start_matches("BabyAI-")
-        .split("-v")
-        .next()
-        .unwrap_or(level)
-        .to_string()
-}
-
 fn run_level(dir: &Path) -> Option<String> {
     let s = lcsd::limits::read_json_file_bounded(
         &dir.join(lcsd::checkpoint::layout::CKPT)
@@ -141,7 +183,7 @@ fn run_level(dir: &Path) -> Option<String> {
     )
     .ok()?;
     let v: serde_json::Value = serde_json::from_str(&s).ok()?;
-    v.get("data")?.get("level")?.as_str().map(short_level)
+    v.get("data")?.get("level")?.as_str().map(str::to_string)
 }
 
 fn curves(a: CurvesArgs) -> Result<ExitCode> {
@@ -154,12 +196,14 @@ fn curves(a: CurvesArgs) -> Result<ExitCode> {
     let panels = lcsd::report::run_curves_of(&a.runs, keys.as_deref())?;
     let title = a.title.unwrap_or_else(|| {
         let levels: Vec<String> = a.runs.iter().filter_map(|d| run_level(d)).collect();
+        let t = FigureTitle::new("training curves");
         match levels.first() {
             Some(l) if levels.len() == a.runs.len() && levels.iter().all(|x| x == l) => {
-                format!("Training curves · {l}")
+                t.level(l.as_str())
             }
-            _ => "Training curves".to_string(),
+            _ => t,
         }
+        .text()
     });
     ensure_parent(&a.out)?;
     curves_png(&a.out, &title, &panels)?;
@@ -333,15 +377,16 @@ fn load_evaluated(
     })
 }
 
-/// The paper's name of a method preset, for titles (the experiment table's names; checkpoints
-/// from before the Diffusion-LISA rename say `lisa`).
-fn display_method(m: &str) -> String {
-    lcsd::experiment::method_label(m).to_string()
-}
-
-/// "LCSD · GoToSeq" from a summary.
-fn who(s: Option<&EvalSummary>) -> Option<String> {
-    s.map(|s| format!("{} · {}", display_method(&s.method), short_level(&s.level)))
+/// The title scheme's parts an evaluation's summary gives: method, level and checkpoint.
+fn titled(what: &str, s: Option<&EvalSummary>) -> FigureTitle {
+    let t = FigureTitle::new(what);
+    match s {
+        Some(s) => t
+            .method(s.method.as_str())
+            .level(s.level.as_str())
+            .checkpoint(s.checkpoint.as_str(), Some(s.train_iteration)),
+        None => t,
+    }
 }
 
 fn parse_norms(s: &str) -> Result<Vec<MapNorm>> {
@@ -374,8 +419,8 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
     if a.source.json.is_some() && a.stop_words.is_some() {
         bail!("--stop-words applies to --episodes only (a --json matrix is drawn as given)");
     }
-    // (row labels, column labels, counts matrix, default title, subtitle).
-    let (rows, cols, counts, head, sub, given_label) =
+    // (row labels, column labels, counts matrix, the title's parts, the JSON's value label).
+    let (rows, cols, counts, base, given_label) =
         match load_evaluated(&a.source, a.num_codes, a.stop_words.as_deref())? {
             Some(ev) => {
                 if ev.map.is_empty() {
@@ -391,23 +436,23 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
                     .iter()
                     .map(|r| r.iter().map(|&c| c as f64).collect())
                     .collect();
-                let mut sub = format!("{} evaluation episodes", ev.episodes);
+                let mut t = titled("skill-word map", ev.summary.as_ref())
+                    .note(format!("{} evaluation episodes", ev.episodes));
                 if let Some(s) = &ev.summary {
-                    sub.push_str(&format!(
-                        " · {} · seeds {}..{}",
+                    t = t.note(format!(
+                        "{} · seeds {}..{}",
                         s.sampler_name,
                         s.first_seed,
                         s.first_seed + s.episodes as u64
                     ));
                     if let Some(mi) = s.skill_word_mi_bits {
-                        sub.push_str(&format!(" · MI(code; word) {mi:.3} bits"));
+                        t = t.note(format!("MI(code; word) {mi:.3} bits"));
                     }
                 }
                 if !ev.stop.is_empty() {
-                    sub.push_str(&format!(" · stop words: {}", ev.stop.join(", ")));
+                    t = t.note(format!("stop words: {}", ev.stop.join(", ")));
                 }
-                let head = who(ev.summary.as_ref()).unwrap_or_else(|| "skill-word map".into());
-                (rows, ev.map.words.clone(), counts, head, Some(sub), None)
+                (rows, ev.map.words.clone(), counts, t, None)
             }
             None => {
                 let p = a.source.json.as_ref().expect("clap requires one source");
@@ -419,7 +464,13 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
                 } else {
                     h.title.clone()
                 };
-                (h.rows, h.cols, h.values, head, None, Some(h.value_label))
+                (
+                    h.rows,
+                    h.cols,
+                    h.values,
+                    FigureTitle::new(head),
+                    Some(h.value_label),
+                )
             }
         };
     // Selections: the most frequent words, the codes ever selected.
@@ -451,31 +502,26 @@ fn heatmap(a: HeatmapArgs) -> Result<ExitCode> {
     let dropped_rows = rows.len() - keep_rows.len();
 
     ensure_parent(&a.out)?;
+    let mut base = base;
+    if dropped_rows > 0 {
+        base = base.note(format!("{dropped_rows} never-selected codes left out"));
+    }
+    if keep_cols.len() < cols.len() {
+        base = base.note(format!(
+            "the {} most frequent of {} words",
+            keep_cols.len(),
+            cols.len()
+        ));
+    }
     for norm in &norms {
-        let what = match norm {
-            MapNorm::Raw => "skill-word counts",
-            MapNorm::PerCode => "P(word | code), normalised per code",
-            MapNorm::PerWord => "P(code | word), normalised per word",
-        };
-        let mut title = a
+        // A JSON matrix drawn raw keeps its own value label, so its title names no scale.
+        let title = a
             .title
             .clone()
-            .unwrap_or_else(|| format!("{head} · {what}"));
-        let mut notes: Vec<String> = sub.iter().cloned().collect();
-        if dropped_rows > 0 {
-            notes.push(format!("{dropped_rows} never-selected codes left out"));
-        }
-        if keep_cols.len() < cols.len() {
-            notes.push(format!(
-                "the {} most frequent of {} words",
-                keep_cols.len(),
-                cols.len()
-            ));
-        }
-        if !notes.is_empty() && a.title.is_none() {
-            title.push('\n');
-            title.push_str(&notes.join(" · "));
-        }
+            .unwrap_or_else(|| match (&given_label, norm) {
+                (Some(_), MapNorm::Raw) => base.text(),
+                _ => base.clone().norm(*norm).text(),
+            });
         // Normalise over the whole map, then select, so P(code | word) still sums over all codes.
         let mut h =
             Heatmap::skill_words(title, rows.clone(), cols.clone(), &counts, (*norm).into())
@@ -508,12 +554,10 @@ fn verdict_head(v: &str) -> String {
 fn codebook(a: CodebookArgs) -> Result<ExitCode> {
     let chart = match load_evaluated(&a.source, a.num_codes, None)? {
         Some(ev) => {
-            let head = who(ev.summary.as_ref()).unwrap_or_else(|| "evaluation".into());
             let title = a.title.clone().unwrap_or_else(|| {
-                format!(
-                    "{head} · codebook usage\n{} evaluation episodes",
-                    ev.episodes
-                )
+                titled("codebook usage", ev.summary.as_ref())
+                    .note(format!("{} evaluation episodes", ev.episodes))
+                    .text()
             });
             CodebookChart {
                 title,
@@ -556,7 +600,7 @@ fn snapshots(a: CurvesArgs) -> Result<ExitCode> {
     let panels = lcsd::report::snapshots::snapshot_curves(&a.runs)?;
     let title = a
         .title
-        .unwrap_or_else(|| "Success against training length".to_string());
+        .unwrap_or_else(|| FigureTitle::new("success against training length").text());
     ensure_parent(&a.out)?;
     curves_png(&a.out, &title, &panels)?;
     for (run, c) in a.runs.iter().zip(&panels[0].curves) {
@@ -566,6 +610,84 @@ fn snapshots(a: CurvesArgs) -> Result<ExitCode> {
             .map(|(x, y)| format!("{x:.0}: {y:.1}%"))
             .collect();
         println!("{}: {}", run.display(), pts.join(", "));
+    }
+    println!("wrote {}", a.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn embeddings(a: EmbeddingsArgs) -> Result<ExitCode> {
+    if a.sample == 0 {
+        bail!("--sample must be at least 1");
+    }
+    let ck = lcsd::checkpoint::Checkpoint::open(&a.checkpoint)?;
+    let ds = lcsd::data::Dataset::open(&a.data)?;
+    let sample = lcsd::eval::encoder_sample(&ck.policy, &ds, &ck.cache, a.sample, a.seed)
+        .with_context(|| format!("{} on {}", a.checkpoint.display(), a.data.display()))?;
+    let e = Embedding::project(&sample)?;
+    let dead = e.codes.iter().filter(|c| c.dead).count();
+    let title = a.title.clone().unwrap_or_else(|| {
+        FigureTitle::new("embeddings (PCA)")
+            .method(ck.meta.method.as_str())
+            .level(ds.level())
+            .checkpoint(a.checkpoint.display().to_string(), Some(ck.meta.iteration))
+            .dataset(a.data.display().to_string())
+            .note(format!(
+                "{} sampled steps (seed {})",
+                e.points.len(),
+                a.seed
+            ))
+            .text()
+    });
+    ensure_parent(&a.out)?;
+    embedding_png(&a.out, &title, &e)?;
+    println!(
+        "wrote {} ({} points, {} codes, {dead} dead; PC1 {:.1}%, PC2 {:.1}% of variance)",
+        a.out.display(),
+        e.points.len(),
+        e.codes.len(),
+        100.0 * e.explained[0],
+        100.0 * e.explained[1]
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn compare(a: CompareArgs) -> Result<ExitCode> {
+    let [pa, pb] = a.checkpoint.as_slice() else {
+        bail!(
+            "--checkpoint: give exactly two checkpoints to compare (got {})",
+            a.checkpoint.len()
+        );
+    };
+    let (_, ma) = lcsd::checkpoint::CheckpointMeta::load(pa)?;
+    let (_, mb) = lcsd::checkpoint::CheckpointMeta::load(pb)?;
+    let ds = lcsd::data::Dataset::open(&a.data)?;
+    let (na, nb) = (pa.display().to_string(), pb.display().to_string());
+    if let Some(why) = comparable((&na, &ma), (&nb, &mb), ds.level()) {
+        bail!("cannot compare: {why}");
+    }
+    let mut columns = Vec::new();
+    for p in [pa, pb] {
+        let r = lcsd::eval::dataset_report(p, &a.data, None)
+            .with_context(|| format!("{} on {}", p.display(), a.data.display()))?;
+        columns.push(
+            CompareColumn::of_report(&r).map_err(|e| anyhow::anyhow!("cannot compare: {e}"))?,
+        );
+    }
+    let title = a.title.clone().unwrap_or_else(|| {
+        FigureTitle::new("two checkpoints compared")
+            .level(ds.level())
+            .dataset(a.data.display().to_string())
+            .note(format!(
+                "{} episodes, {} steps",
+                ds.len_episodes(),
+                ds.len_steps()
+            ))
+            .text()
+    });
+    ensure_parent(&a.out)?;
+    compare_png(&a.out, &title, &columns)?;
+    for (p, c) in [pa, pb].iter().zip(&columns) {
+        println!("{}: {}", p.display(), c.stats.join(" · "));
     }
     println!("wrote {}", a.out.display());
     Ok(ExitCode::SUCCESS)

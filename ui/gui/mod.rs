@@ -5,6 +5,8 @@
 pub mod app;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_views;
 
 use anyhow::{anyhow, Result};
 use app::backend::Threaded;

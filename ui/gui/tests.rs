@@ -4,7 +4,8 @@
 //! outcome text and the same view.
 
 use super::app::backend::{Inline, Threaded};
-use super::app::{egui_key, help_row, Answer, Backend, Event, LcsdApp, Query};
+use super::app::help::{self, Section};
+use super::app::{egui_key, Backend, Event, LcsdApp};
 use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::Harness;
@@ -14,11 +15,11 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
-fn sample(p: &str) -> String {
+pub(super) fn sample(p: &str) -> String {
     format!("{}/sample_data/{p}", env!("CARGO_MANIFEST_DIR"))
 }
 
-fn preload() -> Vec<String> {
+pub(super) fn preload() -> Vec<String> {
     vec![
         format!("load checkpoint {}", sample("ckpt-gotoseq")),
         format!("load data {}", sample("gotoseq-100")),
@@ -26,7 +27,7 @@ fn preload() -> Vec<String> {
 }
 
 /// A session with the same lines applied, to compare against.
-fn reference(lines: &[String]) -> Session {
+pub(super) fn reference(lines: &[String]) -> Session {
     let mut s = Session::new();
     for l in lines {
         assert!(s.apply_line(l).is_ok(), "{l}");
@@ -34,7 +35,7 @@ fn reference(lines: &[String]) -> Session {
     s
 }
 
-fn harness_with(app: LcsdApp, size: egui::Vec2) -> Harness<'static, LcsdApp> {
+pub(super) fn harness_with(app: LcsdApp, size: egui::Vec2) -> Harness<'static, LcsdApp> {
     Harness::builder()
         .with_size(size)
         .build_ui_state(|ui, app: &mut LcsdApp| app.ui(ui), app)
@@ -42,7 +43,7 @@ fn harness_with(app: LcsdApp, size: egui::Vec2) -> Harness<'static, LcsdApp> {
 
 /// The app on an inline session (deterministic: one job per frame) with `pre` queued, in a
 /// window of `size`.
-fn harness_sized(pre: &[String], size: egui::Vec2) -> Harness<'static, LcsdApp> {
+pub(super) fn harness_sized(pre: &[String], size: egui::Vec2) -> Harness<'static, LcsdApp> {
     let mut app = LcsdApp::new(Box::new(Inline::new(Session::new())));
     for l in pre {
         app.submit(l);
@@ -53,12 +54,12 @@ fn harness_sized(pre: &[String], size: egui::Vec2) -> Harness<'static, LcsdApp> 
 }
 
 /// As [`harness_sized`], in the desktop window's default size.
-fn harness(pre: &[String]) -> Harness<'static, LcsdApp> {
+pub(super) fn harness(pre: &[String]) -> Harness<'static, LcsdApp> {
     harness_sized(pre, egui::vec2(1400.0, 900.0))
 }
 
 /// Steps frames until nothing is queued or running (at most 30 s).
-fn settle(h: &mut Harness<'static, LcsdApp>) {
+pub(super) fn settle(h: &mut Harness<'static, LcsdApp>) {
     let until = Instant::now() + Duration::from_secs(30);
     loop {
         h.step();
@@ -72,13 +73,13 @@ fn settle(h: &mut Harness<'static, LcsdApp>) {
 }
 
 /// Clicks the button labelled `label` as a user would: at its centre.
-fn click(h: &mut Harness<'static, LcsdApp>, label: &str) {
+pub(super) fn click(h: &mut Harness<'static, LcsdApp>, label: &str) {
     h.get_by_role_and_label(Role::Button, label).click();
     h.step();
 }
 
 /// The last outcome equals `apply_line(line)` on `reference`, and so do the views.
-fn assert_same(h: &Harness<'static, LcsdApp>, reference: &mut Session, line: &str) {
+pub(super) fn assert_same(h: &Harness<'static, LcsdApp>, reference: &mut Session, line: &str) {
     let want = reference.apply_line(line);
     let got = h.state().outcomes.last().expect("an outcome");
     assert_eq!(got.text(), want.text(), "outcome of {line:?}");
@@ -342,7 +343,12 @@ fn the_heatmap_shows_values_on_hover() {
         .max_by_key(|&j| m.counts[k][j])
         .unwrap();
     let want = format!("z{k} × \"{}\"\ncount {}", m.words[j], m.counts[k][j]);
-    let (origin, cell) = h.state().heat_cells.expect("the heatmap is drawn");
+    let (origin, cell) = h
+        .state()
+        .heat
+        .as_ref()
+        .map(|l| (l.origin, l.cell))
+        .expect("the heatmap is drawn");
     let p = origin + egui::vec2((j as f32 + 0.5) * cell.x, (k as f32 + 0.5) * cell.y);
     h.hover_at(p);
     for _ in 0..8 {
@@ -434,7 +440,6 @@ impl Backend for Recorder {
     fn submit(&mut self, line: String) {
         self.record.borrow_mut().lines.push(line);
     }
-    fn ask(&mut self, _: Query) {}
     fn poll(&mut self) -> Vec<Event> {
         self.ready
             .take()
@@ -508,34 +513,56 @@ fn every_key_of_the_table_works_in_the_gui_and_its_help_item4() {
             button.label
         );
     }
-    // The help window lists every GUI key with what it does, and no TUI-only key.
+    // The help window lists every GUI key with what it does, and the TUI's keys apart.
     click(&mut h, "Help");
     // A new window is laid out unseen in its first frame.
     h.step();
     h.step();
+    let rows = help::rows();
     for l in keys::help(Front::Gui) {
-        h.get_by_label(&help_row(&l));
+        let r = rows
+            .iter()
+            .find(|r| r.section == Section::Keys && r.keys == l.keys.join("  "))
+            .unwrap_or_else(|| panic!("no help row for {:?}", l.keys));
+        assert_eq!((r.command.as_str(), r.help.as_str()), (l.command, l.help));
+        assert!(row_drawn(&h, r), "{r:?} is not drawn as one row");
     }
-    let reset = keys::help(Front::Gui)
-        .into_iter()
-        .find(|l| l.command == "reset")
-        .unwrap();
-    assert_eq!(
-        help_row(&reset),
-        "x         reset the rollout         reset"
-    );
-    let tui_only = keys::help(Front::Tui)
-        .into_iter()
-        .find(|l| l.command == "map")
-        .unwrap();
     assert!(
-        h.query_by_label(&help_row(&tui_only)).is_none(),
+        rows.iter()
+            .any(|r| r.section == Section::TerminalOnly && r.command == "map"),
         "m is the TUI's"
     );
+    assert!(!rows
+        .iter()
+        .any(|r| r.section == Section::Keys && r.command == "map"));
+}
+
+/// Whether the help window draws `r` as one row of its grid: the key, command and help cells
+/// as separate labels on one line, left to right.
+pub(super) fn row_drawn(h: &Harness<'static, LcsdApp>, r: &help::HelpRow) -> bool {
+    let ys =
+        |text: &str| -> Vec<egui::Rect> { h.query_all_by_label(text).map(|n| n.rect()).collect() };
+    let keys = ys(&r.keys);
+    let helps = ys(&r.help);
+    let commands = if r.command.is_empty() {
+        Vec::new()
+    } else {
+        ys(&r.command)
+    };
+    keys.iter().any(|k| {
+        helps.iter().any(|t| {
+            let same = |a: &egui::Rect, b: &egui::Rect| (a.center().y - b.center().y).abs() < 2.0;
+            let row = same(k, t) && k.max.x < t.min.x;
+            row && (r.command.is_empty()
+                || commands
+                    .iter()
+                    .any(|c| same(k, c) && k.max.x < c.min.x && c.max.x < t.min.x))
+        })
+    })
 }
 
 #[test]
-fn a_threaded_session_answers_code_questions_between_commands_item4() {
+fn a_threaded_session_answers_code_commands_between_commands_item4() {
     let pre = preload();
     let r = reference(&pre);
     let skills = r.dataset_skill_ids(&mut |_| true).unwrap();
@@ -543,9 +570,9 @@ fn a_threaded_session_answers_code_questions_between_commands_item4() {
     for l in &pre {
         b.submit(l.clone());
     }
-    // Each question's answer, and whether the skills were computed for it (progress seen).
+    // Each `code N`'s report, and whether the skills were computed for it (progress seen).
     let ask = |b: &mut Threaded, code: u32| {
-        b.ask(Query::CodeUsage(code));
+        b.submit(format!("code {code}"));
         let until = Instant::now() + Duration::from_secs(120);
         let mut computed = false;
         loop {
@@ -554,7 +581,12 @@ fn a_threaded_session_answers_code_questions_between_commands_item4() {
                     Event::Session(WorkerEvent::Progress(p)) => {
                         computed |= p.task.starts_with("skills of");
                     }
-                    Event::Answer(Answer::CodeUsage(u)) => return (u.unwrap(), computed),
+                    Event::Session(WorkerEvent::Finished { outcome, view, .. })
+                        if outcome.command == format!("code {code}") =>
+                    {
+                        assert!(outcome.is_ok(), "{}", outcome.text());
+                        return (view.code.expect("a code report"), computed);
+                    }
                     _ => {}
                 }
             }

@@ -11,17 +11,28 @@
 //! an error, on a panic (ratatui's panic hook, installed by `ratatui::try_init`, restores it
 //! before the panic message is printed) and on SIGTERM, SIGHUP, SIGINT or SIGQUIT, which are
 //! caught while the UI runs so that the event loop restores the terminal and the process exits
-//! with 128 + the signal's number.
+//! with 128 + the signal's number. Mouse capture is switched on with the UI and off again on
+//! each of those ways out (a panic hook that turns it off runs before ratatui's).
 
 pub mod app;
 pub mod draw;
+mod help;
+pub mod layout;
+mod panels;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_screen;
+mod theme;
+mod widgets;
 
 use anyhow::{Context, Result};
 use app::App;
+use lcsd::frontend::editor::HistoryFile;
 use lcsd::session::Session;
-use ratatui::crossterm::event::{self, Event};
+use ratatui::crossterm::event::{self, DisableMouseCapture, EnableMouseCapture, Event};
+use ratatui::crossterm::execute;
+use ratatui::layout::Rect;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::Duration;
@@ -73,7 +84,7 @@ pub fn run(pre: Vec<String>, notes: Vec<String>) -> Result<ExitCode> {
     if !notes.is_empty() {
         session.note("start-up", notes);
     }
-    let mut app = App::new(session);
+    let mut app = App::with_history(session, HistoryFile::default_location());
     for line in &pre {
         app.submit(line);
     }
@@ -86,7 +97,16 @@ pub fn run(pre: Vec<String>, notes: Vec<String>) -> Result<ExitCode> {
             return Err(e).context("opening the terminal UI");
         }
     };
-    let res = event_loop(&mut terminal, &mut app);
+    // After ratatui's hook (installed by `try_init`), so that this one runs first.
+    let ratatui_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let _ = execute!(std::io::stdout(), DisableMouseCapture);
+        ratatui_hook(info);
+    }));
+    let res = execute!(std::io::stdout(), EnableMouseCapture)
+        .context("switching mouse capture on")
+        .and_then(|()| event_loop(&mut terminal, &mut app));
+    let _ = execute!(std::io::stdout(), DisableMouseCapture);
     ratatui::restore();
     release_signals();
     match res? {
@@ -109,19 +129,29 @@ fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<
         if app.quit {
             return Ok(None);
         }
+        let size = terminal.size()?;
+        app.screen = Rect::new(0, 0, size.width, size.height);
         terminal.draw(|f| draw::draw(f, app))?;
         // Poll briefly so the spinner and live frames move while the worker is busy.
         let wait = if app.busy() { 50 } else { 200 };
         if event::poll(Duration::from_millis(wait))? {
-            if let Event::Key(k) = event::read()? {
-                app.on_key(k);
-            }
-            // Handle a burst of keys (e.g. pasted text) before drawing again.
+            on_event(app, event::read()?);
+            // Handle a burst of events (e.g. pasted text) before drawing again.
             while event::poll(Duration::from_millis(0))? {
-                if let Event::Key(k) = event::read()? {
-                    app.on_key(k);
-                }
+                on_event(app, event::read()?);
             }
         }
+    }
+}
+
+/// Hands a terminal event to the app.
+fn on_event(app: &mut App, e: Event) {
+    match e {
+        Event::Key(k) => {
+            app.on_key(k);
+        }
+        Event::Mouse(m) => app.on_mouse(m),
+        Event::Resize(w, h) => app.screen = Rect::new(0, 0, w, h),
+        _ => {}
     }
 }

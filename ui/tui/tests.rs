@@ -4,16 +4,23 @@
 
 use super::app::{App, Mode};
 use super::draw;
+use super::layout::{layout, Panel};
+use super::panels::{codebook_bars, skills_strip};
+use super::widgets::{bar_slots, timeline_cells};
 use lcsd::eval::codebook_stats;
+use lcsd::frontend::editor::HistoryFile;
 use lcsd::frontend::keys::{self, Action, Front, Key};
 use lcsd::session::{heading_arrow, CodeSource, CodebookReport, ReconReport, Session};
 use ratatui::backend::TestBackend;
-use ratatui::crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+use ratatui::crossterm::event::{
+    KeyCode, KeyEvent, KeyModifiers, MouseButton, MouseEvent, MouseEventKind,
+};
+use ratatui::layout::Rect;
 use ratatui::Terminal;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-fn render(app: &App, w: u16, h: u16) -> String {
+pub fn render(app: &App, w: u16, h: u16) -> String {
     let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
     t.draw(|f| draw::draw(f, app)).unwrap();
     let buf = t.backend().buffer().clone();
@@ -27,7 +34,7 @@ fn render(app: &App, w: u16, h: u16) -> String {
     out
 }
 
-fn key(c: KeyCode) -> KeyEvent {
+pub fn key(c: KeyCode) -> KeyEvent {
     KeyEvent::new(c, KeyModifiers::NONE)
 }
 
@@ -112,6 +119,7 @@ fn rich_app() -> App {
         ],
         rank: Some(0),
         candidates: 2,
+        options: 3,
     });
     app.line
         .set("load checkpoint some/long/path/that/does/not/fit");
@@ -411,4 +419,166 @@ fn every_key_of_the_table_works_and_is_in_the_help_item4() {
     app.help = false;
     let screen = render(&app, 160, 50);
     assert!(screen.contains(" p/n  episode"), "{screen}");
+}
+
+fn click(app: &mut App, x: u16, y: u16) {
+    app.on_mouse(MouseEvent {
+        kind: MouseEventKind::Down(MouseButton::Left),
+        column: x,
+        row: y,
+        modifiers: KeyModifiers::NONE,
+    });
+}
+
+/// Issue 12's acceptance: a session typed into the TUI with keys and mouse clicks (load,
+/// instruction, steps, a click on a codebook bar, a click on the timeline, the wheel on the
+/// grid, recon) gives the same outcomes as its headless script, and the typed lines are kept
+/// in the history file.
+#[test]
+fn a_session_of_keys_and_clicks_matches_the_headless_script_item3() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(dir.path());
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let q = |p: &Path| lcsd::session::quote(&p.to_string_lossy());
+    let history = HistoryFile {
+        path: dir.path().join("state/lcsd/history"),
+    };
+    let mut app = App::with_history(Session::new(), Some(history.clone()));
+    app.screen = Rect::new(0, 0, 160, 48);
+    let loads = [
+        format!("load checkpoint {}", q(&ck)),
+        format!("load data {}", q(&data)),
+    ];
+    for l in &loads {
+        type_line(&mut app, l);
+    }
+    // `i` opens the command line on "instr "; the user types the text.
+    app.on_key(key(KeyCode::Char('i')));
+    for c in "\"go to the red ball\"".chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Enter));
+    for _ in 0..3 {
+        app.on_key(key(KeyCode::Char('s')));
+    }
+    app.on_key(key(KeyCode::Char('c')));
+    assert!(app.wait_idle(Duration::from_secs(300)));
+    // A click on the bar of the most used code, where the screen draws it.
+    let counts = app.view.codebook.as_ref().unwrap().stats.counts.clone();
+    let top = (0..counts.len()).max_by_key(|&i| counts[i]).unwrap();
+    let a = layout(app.screen, &app);
+    let bars = codebook_bars(a.rect(Panel::Codebook));
+    let (slot, _, _) = bar_slots(bars.width, counts.len());
+    click(
+        &mut app,
+        bars.x + (top * slot) as u16,
+        bars.y + bars.height - 2,
+    );
+    assert!(app.wait_idle(Duration::from_secs(60)));
+    // A click on the timeline's second step.
+    let strip = skills_strip(layout(app.screen, &app).rect(Panel::Skills));
+    let n = app.view.rollout_steps.len();
+    assert_eq!(n, 3);
+    let (scale, _, _) = timeline_cells(strip, n, app.view.frame_index);
+    click(&mut app, strip.x + scale as u16, strip.y);
+    assert!(app.wait_idle(Duration::from_secs(60)));
+    assert_eq!(app.view.frame_index, 1);
+    // The wheel over the grid moves a frame on; `d` decodes.
+    let grid = layout(app.screen, &app).rect(Panel::Grid);
+    app.on_mouse(MouseEvent {
+        kind: MouseEventKind::ScrollDown,
+        column: grid.x + 4,
+        row: grid.y + 4,
+        modifiers: KeyModifiers::NONE,
+    });
+    app.on_key(key(KeyCode::Char('d')));
+    assert!(app.wait_idle(Duration::from_secs(300)));
+    let script = [
+        loads[0].clone(),
+        loads[1].clone(),
+        "instr \"go to the red ball\"".to_string(),
+        "step".into(),
+        "step".into(),
+        "step".into(),
+        "codebook".into(),
+        format!("code {top}"),
+        "frame 1".into(),
+        "frame +1".into(),
+        "recon".into(),
+    ];
+    let mut headless = Session::new();
+    let want: Vec<_> = script
+        .iter()
+        .map(|l| headless.apply_line(l).to_json())
+        .collect();
+    let got: Vec<_> = app.outcomes.iter().map(|o| o.to_json()).collect();
+    assert_eq!(got, want);
+    assert!(
+        app.outcomes.iter().all(|o| o.is_ok()),
+        "{:?}",
+        app.outcomes.iter().map(|o| o.text()).collect::<Vec<_>>()
+    );
+    assert_eq!(
+        app.selected_code,
+        Some(top as u32),
+        "the clicked bar is selected"
+    );
+    assert_eq!(app.view.frame_index, 2);
+    // The lines typed on the command line are kept; keys and clicks are not typed lines.
+    let typed = [
+        loads[0].clone(),
+        loads[1].clone(),
+        "instr \"go to the red ball\"".to_string(),
+    ];
+    assert_eq!(history.load().unwrap(), typed);
+    // A new explorer recalls them with Up.
+    let mut again = App::with_history(Session::new(), Some(history));
+    again.on_key(key(KeyCode::Char(':')));
+    again.on_key(key(KeyCode::Up));
+    assert_eq!(again.line.text(), typed[2]);
+}
+
+#[test]
+fn an_unreadable_history_is_a_warning_and_tab_lists_candidates_item3() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("history");
+    std::fs::write(&path, b"seed 3\n\xff\xfe\n").unwrap();
+    let mut app = App::with_history(Session::new(), Some(HistoryFile { path: path.clone() }));
+    let screen = render(&app, 160, 48);
+    assert!(
+        screen.contains("warning") && screen.contains("history"),
+        "{screen}"
+    );
+    assert!(app.line.history().is_empty());
+    // Typing a line replaces the bad file with a good one.
+    type_line(&mut app, "seed 4");
+    assert!(app.wait_idle(Duration::from_secs(30)));
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), "seed 4\n");
+    // Tab with several candidates lists them all above the command line.
+    app.on_key(key(KeyCode::Char(':')));
+    for c in "load ".chars() {
+        app.on_key(key(KeyCode::Char(c)));
+    }
+    app.on_key(key(KeyCode::Tab));
+    for (w, h) in [(80, 24), (160, 48)] {
+        let screen = render(&app, w, h);
+        assert!(screen.contains("Tab: 1 of 2 candidates"), "{screen}");
+        assert!(
+            screen.contains(" load checkpoint") && screen.contains(" load data"),
+            "{screen}"
+        );
+    }
+    app.on_key(key(KeyCode::Tab));
+    assert!(render(&app, 80, 24).contains("Tab: 2 of 2 candidates"));
+    // A history that cannot be saved (its path is a folder) says so on the command row.
+    let mut app = App::with_history(
+        Session::new(),
+        Some(HistoryFile {
+            path: dir.path().to_path_buf(),
+        }),
+    );
+    type_line(&mut app, "seed 5");
+    assert!(app.wait_idle(Duration::from_secs(30)));
+    let screen = render(&app, 80, 24);
+    assert!(screen.contains("saving the command history"), "{screen}");
 }

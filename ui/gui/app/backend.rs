@@ -1,48 +1,32 @@
-//! Where the GUI's session lives. The app only submits command lines (and read-only questions)
-//! and receives events; it never touches the session itself.
+//! Where the GUI's session lives. The app only submits command lines (a click is the line a
+//! script would hold, `code N` for a code clicked in the codebook chart) and receives events; it
+//! never touches the session itself. A line is parsed once, here, at the edge
+//! ([`lcsd::session::Input::read`]); the session behind only sees what it parsed to.
 //!
 //! - [`Threaded`] (desktop): the session on [`lcsd::session::Worker`]'s thread (the same
-//!   `apply_line_with`, progress and cancel protocol as the TUI's), the GUI's read-only questions
-//!   run between commands as worker tasks. Loading, `run` and `map` never freeze the window.
+//!   progress and cancel protocol as the TUI's). Loading, `run`, `map` and `code N` never freeze
+//!   the window.
 //! - [`Inline`] (the web, which has no threads, and deterministic tests): the same work on the UI
-//!   thread, one job per frame, so the frame before a slow job already shows it as running.
+//!   thread, one command per frame, so the frame before a slow one already shows it as running.
 
-use lcsd::session::{code_usage, CodeUsage, Progress, Session, SessionView, WorkerEvent};
+use lcsd::session::{Input, Session, SessionView, WorkerEvent};
 use std::collections::VecDeque;
-use std::sync::Arc;
 
-/// A read-only question about the session.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Query {
-    /// Which dataset instructions and steps use this skill code.
-    CodeUsage(u32),
-}
-
-/// The answer to a [`Query`].
-#[derive(Clone, Debug, PartialEq)]
-pub enum Answer {
-    CodeUsage(Result<CodeUsage, String>),
-}
-
-/// What a backend reports.
+/// What a backend reports: the session's own events, as [`lcsd::session::Worker`] sends them.
 #[derive(Clone, Debug)]
 pub enum Event {
-    /// The session's own events, as [`lcsd::session::Worker`] sends them.
     Session(WorkerEvent),
-    Answer(Answer),
 }
 
 /// A session the app drives by command lines.
 pub trait Backend {
     /// Queues a command line (run in order, after everything queued before).
     fn submit(&mut self, line: String);
-    /// Queues a read-only question.
-    fn ask(&mut self, q: Query);
     /// Everything reported since the last call; never blocks.
     fn poll(&mut self) -> Vec<Event>;
     /// Asks the running command to stop early (a `run` keeps the steps taken).
     fn cancel(&mut self);
-    /// Jobs queued or running.
+    /// Commands queued or running.
     fn pending(&self) -> usize;
     /// Whether work runs on the UI thread (a long `run` then holds the frame).
     fn is_inline(&self) -> bool {
@@ -50,48 +34,12 @@ pub trait Backend {
     }
 }
 
-/// The skills of every dataset episode, computed for a code question and kept until the next
-/// `load` (they change only with the checkpoint or the dataset).
-type Skills = Option<Arc<Vec<Vec<u32>>>>;
-
-/// Answers `q` about `session`, computing the skills into `skills` when they are not there.
-fn answer(
-    session: &Session,
-    skills: &mut Skills,
-    q: &Query,
-    on_progress: &mut dyn FnMut(&Progress) -> bool,
-) -> Answer {
-    match *q {
-        Query::CodeUsage(code) => {
-            let ids = match skills {
-                Some(s) => Ok(s.clone()),
-                None => session
-                    .dataset_skill_ids(on_progress)
-                    .map(Arc::new)
-                    .inspect(|s| *skills = Some(s.clone())),
-            };
-            Answer::CodeUsage(ids.and_then(|s| {
-                let ds = session
-                    .dataset()
-                    .ok_or_else(|| "no dataset loaded: `load data PATH` first".to_string())?;
-                Ok(code_usage(ds, &s, code))
-            }))
-        }
-    }
-}
-
-enum Job {
-    Line(String),
-    Ask(Query),
-}
-
-/// The session on the UI thread: one job per [`Backend::poll`]. (The desktop binary uses
+/// The session on the UI thread: one command per [`Backend::poll`]. (The desktop binary uses
 /// [`Threaded`]; the web build and the tests use this.)
 #[cfg_attr(not(any(test, target_arch = "wasm32")), allow(dead_code))]
 pub struct Inline {
     session: Session,
-    skills: Skills,
-    queue: VecDeque<Job>,
+    queue: VecDeque<Input>,
     ready: Option<Box<SessionView>>,
 }
 
@@ -101,7 +49,6 @@ impl Inline {
         let ready = Some(Box::new(session.view()));
         Inline {
             session,
-            skills: None,
             queue: VecDeque::new(),
             ready,
         }
@@ -110,11 +57,7 @@ impl Inline {
 
 impl Backend for Inline {
     fn submit(&mut self, line: String) {
-        self.queue.push_back(Job::Line(line));
-    }
-
-    fn ask(&mut self, q: Query) {
-        self.queue.push_back(Job::Ask(q));
+        self.queue.push_back(Input::read(&line));
     }
 
     fn poll(&mut self) -> Vec<Event> {
@@ -122,26 +65,15 @@ impl Backend for Inline {
         if let Some(v) = self.ready.take() {
             out.push(Event::Session(WorkerEvent::Ready(v)));
         }
-        match self.queue.pop_front() {
-            Some(Job::Line(line)) => {
-                out.push(Event::Session(WorkerEvent::Started { line: line.clone() }));
-                let outcome = self.session.apply_line_with(&line, &mut |_| true);
-                if outcome.command.starts_with("load ") {
-                    self.skills = None;
-                }
-                out.push(Event::Session(WorkerEvent::Finished {
-                    line,
-                    outcome,
-                    view: Box::new(self.session.view()),
-                }));
-            }
-            Some(Job::Ask(q)) => out.push(Event::Answer(answer(
-                &self.session,
-                &mut self.skills,
-                &q,
-                &mut |_| true,
-            ))),
-            None => {}
+        if let Some(input) = self.queue.pop_front() {
+            let line = input.line();
+            out.push(Event::Session(WorkerEvent::Started { line: line.clone() }));
+            let outcome = self.session.apply_input_with(input, &mut |_| true);
+            out.push(Event::Session(WorkerEvent::Finished {
+                line,
+                outcome,
+                view: Box::new(self.session.view()),
+            }));
         }
         out
     }
@@ -162,78 +94,33 @@ pub use threaded::Threaded;
 
 #[cfg(not(target_arch = "wasm32"))]
 mod threaded {
-    use super::{answer, Answer, Backend, Event, Query, Skills};
-    use lcsd::session::{parse, Command, Session, Worker};
-    use std::sync::mpsc::{channel, Receiver, Sender};
-    use std::sync::{Arc, Mutex};
+    use super::{Backend, Event};
+    use lcsd::session::{Session, Worker};
 
-    /// The skills cache and the number of `load` lines submitted when it was filled.
-    type Cache = Arc<Mutex<(u64, Skills)>>;
-
-    /// The session on [`Worker`]'s thread; questions run there as tasks between commands.
+    /// The session on [`Worker`]'s thread.
     pub struct Threaded {
         worker: Worker,
-        answers: Receiver<Answer>,
-        answer_tx: Sender<Answer>,
-        /// Questions asked and not yet answered.
-        asked: usize,
-        /// `load` lines submitted so far: a question asked after one must not use skills
-        /// computed before it (it runs after the load, the worker keeping the order).
-        loads: u64,
-        cache: Cache,
     }
 
     impl Threaded {
         /// Moves `session` onto the worker's thread; `wake` is called after every event (e.g.
         /// to request a repaint).
         pub fn spawn(session: Session, wake: impl Fn() + Send + 'static) -> Threaded {
-            let (answer_tx, answers) = channel();
             Threaded {
                 worker: Worker::spawn_with_wake(session, wake),
-                answers,
-                answer_tx,
-                asked: 0,
-                loads: 0,
-                cache: Arc::new(Mutex::new((0, None))),
             }
         }
     }
 
     impl Backend for Threaded {
         fn submit(&mut self, line: String) {
-            if matches!(
-                parse(&line),
-                Ok(Command::LoadCheckpoint(_) | Command::LoadData(_))
-            ) {
-                self.loads += 1;
-            }
-            self.worker.submit(line);
-        }
-
-        fn ask(&mut self, q: Query) {
-            let (tx, cache, loads) = (self.answer_tx.clone(), self.cache.clone(), self.loads);
-            let queued = self.worker.run_task(move |session, on_progress| {
-                // A poisoned lock only means an earlier question panicked; its cache is still
-                // a cache (or empty).
-                let mut c = cache.lock().unwrap_or_else(|e| e.into_inner());
-                if c.0 != loads {
-                    *c = (loads, None);
-                }
-                let _ = tx.send(answer(session, &mut c.1, &q, on_progress));
-            });
-            if queued {
-                self.asked += 1;
-            }
+            self.worker.submit_line(&line);
         }
 
         fn poll(&mut self) -> Vec<Event> {
             let mut out = Vec::new();
             while let Some(e) = self.worker.try_recv() {
                 out.push(Event::Session(e));
-            }
-            while let Ok(a) = self.answers.try_recv() {
-                self.asked = self.asked.saturating_sub(1);
-                out.push(Event::Answer(a));
             }
             out
         }
@@ -243,7 +130,7 @@ mod threaded {
         }
 
         fn pending(&self) -> usize {
-            self.worker.pending() + self.asked
+            self.worker.pending()
         }
     }
 }

@@ -155,9 +155,16 @@ pub fn describe(c: &CellView) -> String {
     }
 }
 
-/// Draws `frame` in a square area as wide as `ui` allows (at most `max_side` points); hovering
-/// a cell names it. Returns the drawn rectangle.
-pub fn show(ui: &mut Ui, frame: &FrameView, max_side: f32) -> Rect {
+/// Draws `frame` in a square area as wide as `ui` allows (at most `max_side` points), the cells
+/// `lit` outlined in `lit_color` (the cells where the selected codes were in force); hovering a
+/// cell names it. Returns the drawn rectangle.
+pub fn show(
+    ui: &mut Ui,
+    frame: &FrameView,
+    max_side: f32,
+    lit: &[(i32, i32)],
+    lit_color: Color32,
+) -> Rect {
     let (w, h) = (frame.width.max(1), frame.height.max(1));
     let side = ui.available_width().min(max_side).max(80.0);
     let tile = (side / w.max(h) as f32).floor().max(4.0);
@@ -186,6 +193,20 @@ pub fn show(ui: &mut Ui, frame: &FrameView, max_side: f32) -> Rect {
             if (x as i32, y as i32) == frame.agent {
                 paint_agent(&t, frame.agent_dir);
             }
+        }
+    }
+    for &(x, y) in lit {
+        if x >= 0 && y >= 0 && (x as usize) < frame.width && (y as usize) < frame.height {
+            let r = Rect::from_min_size(
+                origin + vec2(x as f32 * tile, y as f32 * tile),
+                vec2(tile, tile),
+            );
+            painter.rect_stroke(
+                r.shrink(tile * 0.08),
+                CornerRadius::ZERO,
+                Stroke::new((tile * 0.08).max(1.5), lit_color),
+                egui::StrokeKind::Inside,
+            );
         }
     }
     if let Some(p) = resp.hover_pos() {

@@ -8,10 +8,13 @@
 //! A command typed into the GUI's command line does exactly what it does in a script.
 
 pub mod backend;
+mod console;
 pub mod grid;
+pub mod heatmap;
+pub mod help;
 mod panels;
 
-pub use backend::{Answer, Backend, Event, Query};
+pub use backend::{Backend, Event};
 
 use egui::{Align, Color32, Key, Layout, RichText, Ui};
 use lcsd::env::babyai::Level;
@@ -19,9 +22,7 @@ use lcsd::eval::{MapNorm, Outcome as EpisodeOutcome};
 use lcsd::frontend::editor::LineEditor;
 use lcsd::frontend::keys::{self, Action, Front, Row};
 use lcsd::frontend::style;
-use lcsd::session::{
-    complete, help_text, CodeUsage, Command, FrameView, Outcome, Progress, SessionView, WorkerEvent,
-};
+use lcsd::session::{CodeUsage, Command, FrameView, Outcome, Progress, SessionView, WorkerEvent};
 
 /// Accent colours (shared with the panels).
 pub(crate) const ACCENT: Color32 = Color32::from_rgb(95, 175, 255);
@@ -87,15 +88,26 @@ pub struct LcsdApp {
     /// The code clicked in the codebook chart or list, and where the dataset uses it.
     pub selected_code: Option<u32>,
     pub code_usage: Option<Result<CodeUsage, String>>,
+    /// The word clicked in the heatmap and the codes where it is strongest.
+    pub selected_word: Option<String>,
+    pub word_codes: Vec<u32>,
     heat_norm: MapNorm,
-    export_path: String,
+    /// The export boxes' paths (absolute).
+    pub export_path: String,
+    pub codebook_export_path: String,
+    /// Playing the frames: whether, at how many frames a second, when the last one was sent.
+    pub playing: bool,
+    pub play_fps: f32,
+    play_last: f64,
     /// Scrubber positions waiting to be sent (coalesced while the session is busy).
     frame_target: Option<usize>,
     episode_target: Option<usize>,
     /// Screen rectangles of the codebook bars (code, rect), from the last frame.
     pub bar_rects: Vec<(u32, egui::Rect)>,
-    /// The heatmap's first cell's top-left corner and a cell's size, from the last frame.
-    pub heat_cells: Option<(egui::Pos2, egui::Vec2)>,
+    /// What the heatmap drew in the last frame.
+    pub heat: Option<heatmap::HeatLayout>,
+    /// The timeline's labels (run codes and step numbers) and where they were drawn.
+    pub timeline_labels: Vec<(String, egui::Rect)>,
     show_help: bool,
     /// A note shown in the header (e.g. the web page's loading state).
     pub banner: Option<String>,
@@ -127,12 +139,19 @@ impl LcsdApp {
             instruction_edited: false,
             selected_code: None,
             code_usage: None,
+            selected_word: None,
+            word_codes: Vec::new(),
             heat_norm: MapNorm::PerCode,
-            export_path: "heatmap.png".into(),
+            export_path: default_export_path("heatmap.png"),
+            codebook_export_path: default_export_path("codebook.png"),
+            playing: false,
+            play_fps: 4.0,
+            play_last: 0.0,
             frame_target: None,
             episode_target: None,
             bar_rects: Vec::new(),
-            heat_cells: None,
+            heat: None,
+            timeline_labels: Vec::new(),
             show_help: false,
             banner: None,
             styled: false,
@@ -201,29 +220,29 @@ impl LcsdApp {
                     self.selected_code = None;
                     self.code_usage = None;
                 }
+                // The report of a `code N` about the code still selected (one about a code no
+                // longer selected is stale).
+                if let Some(n) = outcome.command.strip_prefix("code ") {
+                    if n.parse().ok() == self.selected_code {
+                        self.code_usage = Some(match &self.view.code {
+                            Some(u) if outcome.is_ok() => Ok(u.clone()),
+                            _ => Err(outcome.lines.join(" ")),
+                        });
+                    }
+                }
+                if outcome.is_ok() && outcome.command.starts_with("load ") {
+                    self.clear_word();
+                }
                 if self.view.quit {
                     self.quit = true;
                 }
                 self.outcomes.push(outcome);
             }
-            Event::Answer(Answer::CodeUsage(r)) => {
-                // An answer about a code no longer selected (or about the data before a
-                // `load`) is stale.
-                let stale = match &r {
-                    Ok(u) => Some(u.code) != self.selected_code,
-                    Err(_) => self.selected_code.is_none(),
-                };
-                if stale {
-                    return;
-                }
-                self.progress = None;
-                self.code_usage = Some(r);
-            }
         }
     }
 
-    /// Selects a code: lists the instructions and dataset steps that use it (asked of the
-    /// session when a dataset is loaded).
+    /// Selects a code: lists the instructions and dataset steps that use it (`code N`, sent to
+    /// the session when a dataset is loaded).
     pub fn select_code(&mut self, code: u32) {
         if self.selected_code == Some(code) && self.code_usage.is_some() {
             return;
@@ -231,8 +250,79 @@ impl LcsdApp {
         self.selected_code = Some(code);
         self.code_usage = None;
         if self.view.data.is_some() {
-            self.backend.ask(Query::CodeUsage(code));
+            self.submit(&Command::Code(code).to_string());
         }
+    }
+
+    /// The codes to highlight: the selected one and the selected word's.
+    pub fn highlighted_codes(&self) -> Vec<u32> {
+        let mut out = self.word_codes.clone();
+        if let Some(k) = self.selected_code {
+            if !out.contains(&k) {
+                out.push(k);
+            }
+        }
+        out
+    }
+
+    /// The agent's cells, in the shown rollout or episode, at the steps where a highlighted code
+    /// was in force (each once, in step order).
+    pub fn lit_cells(&self) -> Vec<(i32, i32)> {
+        let lit = self.highlighted_codes();
+        if lit.is_empty() {
+            return Vec::new();
+        }
+        let skills: Vec<Option<u32>> = match (&self.view.episode, self.view.focus) {
+            (Some(e), lcsd::session::Focus::Episode) => e
+                .skills
+                .as_ref()
+                .map(|s| s.iter().map(|&k| Some(k)).collect())
+                .unwrap_or_default(),
+            _ => self.view.rollout_steps.iter().map(|s| s.skill).collect(),
+        };
+        let mut out = Vec::new();
+        for (i, s) in skills.iter().enumerate() {
+            if let (Some(k), Some(&c)) = (s, self.view.trail.get(i)) {
+                if lit.contains(k) && !out.contains(&c) {
+                    out.push(c);
+                }
+            }
+        }
+        out
+    }
+
+    /// Forgets the selected word (a code is being selected instead).
+    pub fn clear_word(&mut self) {
+        self.selected_word = None;
+        self.word_codes.clear();
+    }
+
+    /// The step the running rollout has reached, while a command streams its grid.
+    pub fn live_step(&self) -> Option<usize> {
+        self.running.as_ref()?;
+        self.live_frame.as_ref().map(|f| f.step_count as usize)
+    }
+
+    /// Plays the frames: one `frame +1` every `1 / play_fps` seconds while the session is idle,
+    /// stopping at the last frame.
+    fn play(&mut self, ui: &Ui, now: f64) {
+        if !self.playing {
+            return;
+        }
+        let period = 1.0 / self.play_fps.clamp(0.5, 30.0) as f64;
+        if !self.busy() && self.running.is_none() {
+            if self.view.frame_index + 1 >= self.view.frame_count {
+                self.playing = false;
+                return;
+            }
+            if now - self.play_last >= period {
+                self.play_last = now;
+                self.submit("frame +1");
+            }
+        }
+        let wait = (self.play_last + period - now).clamp(0.01, period);
+        ui.ctx()
+            .request_repaint_after(std::time::Duration::from_secs_f64(wait));
     }
 
     fn submit_instruction(&mut self) {
@@ -264,6 +354,7 @@ impl LcsdApp {
                 .request_repaint_after(std::time::Duration::from_millis(40));
         }
         self.shortcuts(ui);
+        self.play(ui, now);
 
         egui::Panel::top("header").show(ui, |ui| self.header(ui, now));
         egui::Panel::left("world")
@@ -300,31 +391,13 @@ impl LcsdApp {
                         ui.add_space(8.0);
                         panels::recon(self, ui);
                         ui.add_space(8.0);
-                        panels::heatmap(self, ui);
+                        heatmap::heatmap(self, ui);
                     });
             });
         });
 
         if self.show_help {
-            let mut open = true;
-            egui::Window::new("Commands")
-                .open(&mut open)
-                .default_width(560.0)
-                .show(ui.ctx(), |ui| {
-                    egui::ScrollArea::vertical()
-                        .max_height(520.0)
-                        .show(ui, |ui| {
-                            ui.label(RichText::new("Keys (outside text boxes)").strong());
-                            for l in keys::help(Front::Gui) {
-                                ui.label(RichText::new(help_row(&l)).monospace());
-                            }
-                            ui.separator();
-                            for l in help_text(None) {
-                                ui.label(RichText::new(l).monospace());
-                            }
-                        });
-                });
-            self.show_help = open;
+            help::window(ui.ctx(), &mut self.show_help);
         }
         if self.quit {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
@@ -477,30 +550,81 @@ impl LcsdApp {
             Some(f) => {
                 // Leave room below the grid for the controls in the window's height.
                 let side = (ui.ctx().content_rect().height() - 470.0).clamp(220.0, 460.0);
-                grid::show(ui, f, side);
+                let lit = self.lit_cells();
+                let color = match self.highlighted_codes().as_slice() {
+                    [k] => skill_color(*k),
+                    _ => Color32::WHITE,
+                };
+                grid::show(ui, f, side, &lit, color);
             }
             None => {
                 ui.label("(no grid: the dataset's level cannot be generated here)");
             }
         }
-        // The frame scrubber.
+        // The frame scrubber; while a run streams its grid, it follows the live step.
         let count = self.view.frame_count.max(1);
-        ui.horizontal(|ui| {
+        let live = if focus_episode {
+            None
+        } else {
+            self.live_step()
+        };
+        ui.horizontal_wrapped(|ui| {
             for (button, b) in keys::buttons(Row::Frames) {
                 let tip = format!("{} ({})", b.help, b.key.label());
                 if ui.button(button.label).on_hover_text(tip).clicked() {
                     self.perform(b.action);
                 }
             }
-            let mut f = self.frame_target.unwrap_or(self.view.frame_index);
-            let r = ui.add(
-                egui::Slider::new(&mut f, 0..=count - 1)
-                    .text("frame")
-                    .clamping(egui::SliderClamping::Always),
-            );
-            if r.changed() && f != self.view.frame_index {
-                self.frame_target = Some(f);
+            match live {
+                Some(n) => {
+                    let mut f = n;
+                    ui.add_enabled(false, egui::Slider::new(&mut f, 0..=n.max(1)).text("frame"));
+                }
+                None => {
+                    let mut f = self.frame_target.unwrap_or(self.view.frame_index);
+                    let r = ui.add(
+                        egui::Slider::new(&mut f, 0..=count - 1)
+                            .text("frame")
+                            .clamping(egui::SliderClamping::Always),
+                    );
+                    if r.changed() && f != self.view.frame_index {
+                        self.playing = false;
+                        self.frame_target = Some(f);
+                    }
+                }
             }
+        });
+        ui.horizontal(|ui| {
+            let at_end = self.view.frame_index + 1 >= count;
+            let (label, tip) = if self.playing {
+                ("Pause", "stop playing the frames")
+            } else {
+                (
+                    "Play",
+                    "show the frames one after another (from the first when at the last)",
+                )
+            };
+            if ui
+                .add_enabled(live.is_none() && count > 1, egui::Button::new(label))
+                .on_hover_text(tip)
+                .clicked()
+            {
+                self.playing = !self.playing;
+                if self.playing {
+                    self.play_last = f64::NEG_INFINITY;
+                    if at_end {
+                        self.submit("frame first");
+                    }
+                }
+            }
+            let speed = ui.label("speed");
+            ui.add(
+                egui::Slider::new(&mut self.play_fps, 0.5..=30.0)
+                    .logarithmic(true)
+                    .suffix(" frames/s")
+                    .max_decimals(1),
+            )
+            .labelled_by(speed.id);
         });
         // The frequent commands.
         ui.horizontal_wrapped(|ui| {
@@ -511,16 +635,18 @@ impl LcsdApp {
                 }
             }
         });
-        let mut status = format!(
-            "frame {} of {}",
-            self.view.frame_index,
-            count.saturating_sub(1)
-        );
-        if let Some(a) = &self.view.frame_action {
-            status.push_str(&format!(" · next action {a}"));
-        }
-        if let Some(k) = self.view.frame_skill {
-            status.push_str(&format!(" · skill z{k}"));
+        let mut status = match live {
+            Some(n) => format!("step {n} (running)"),
+            None if count == 1 => "frame 0, the start (no steps yet)".to_string(),
+            None => format!("frame {} of {}", self.view.frame_index, count - 1),
+        };
+        if live.is_none() {
+            if let Some(a) = &self.view.frame_action {
+                status.push_str(&format!(" · next action {a}"));
+            }
+            if let Some(k) = self.view.frame_skill {
+                status.push_str(&format!(" · skill z{k}"));
+            }
         }
         if let Some(f) = &frame {
             status.push_str(&format!(
@@ -545,7 +671,7 @@ impl LcsdApp {
                 None => (
                     format!(
                         "running · step {} of at most {}",
-                        self.view.rollout_steps.len(),
+                        self.live_step().unwrap_or(self.view.rollout_steps.len()),
                         self.view.max_steps
                     ),
                     DIM,
@@ -700,100 +826,19 @@ impl LcsdApp {
             }
         }
     }
-
-    /// The log and the command line.
-    fn console(&mut self, ui: &mut Ui) {
-        ui.add_space(4.0);
-        let label = ui.label(RichText::new("Command").strong());
-        let mut submit = false;
-        let mut tab = None;
-        ui.horizontal(|ui| {
-            let r = ui
-                .add(
-                    egui::TextEdit::singleline(self.command.text_mut())
-                        .id_salt("command-line")
-                        .font(egui::TextStyle::Monospace)
-                        .lock_focus(true)
-                        .hint_text("any command: load, level, seed, instr, step, run, codebook, map, export … (help)")
-                        .desired_width(ui.available_width() - 70.0),
-                )
-                .labelled_by(label.id);
-            if r.changed() {
-                self.command.edited();
-            }
-            if r.has_focus() {
-                let (up, down, t) = ui.input(|i| {
-                    (
-                        i.key_pressed(Key::ArrowUp),
-                        i.key_pressed(Key::ArrowDown),
-                        i.key_pressed(Key::Tab).then_some(i.modifiers.shift),
-                    )
-                });
-                if up {
-                    self.command.history_prev();
-                }
-                if down {
-                    self.command.history_next();
-                }
-                tab = t;
-            }
-            if r.lost_focus() && ui.input(|i| i.key_pressed(Key::Enter)) {
-                submit = true;
-                r.request_focus();
-            }
-            if ui.button("Run it").clicked() {
-                submit = true;
-            }
-        });
-        if let Some(back) = tab {
-            self.command.tab(complete, back);
-        }
-        if self.command.completions().len() > 1 {
-            ui.horizontal_wrapped(|ui| {
-                ui.label(RichText::new("completions:").color(DIM));
-                let mut pick = None;
-                for c in self.command.completions().iter().take(24) {
-                    if ui.small_button(c.as_str()).clicked() {
-                        pick = Some(c.clone());
-                    }
-                }
-                if let Some(c) = pick {
-                    self.command.pick(&c);
-                }
-            });
-        }
-        if submit {
-            self.submit_command_line();
-        }
-        ui.separator();
-        egui::ScrollArea::vertical()
-            .id_salt("log")
-            .auto_shrink([false, false])
-            .stick_to_bottom(true)
-            .show(ui, |ui| {
-                for e in &self.view.log {
-                    let head = if e.ok { ACCENT } else { BAD };
-                    ui.label(RichText::new(format!("> {}", e.command)).monospace().color(head));
-                    for l in &e.lines {
-                        let c = if e.ok { Color32::from_gray(210) } else { BAD };
-                        ui.label(RichText::new(format!("  {l}")).monospace().color(c));
-                    }
-                }
-                if self.view.log.is_empty() {
-                    ui.label(
-                        RichText::new("The log of every command shows here. Try: step, run, codebook, map, recon, help.")
-                            .color(DIM),
-                    );
-                }
-            });
-    }
 }
 
-/// A line of the key help: the keys, what they do, the command.
-pub(crate) fn help_row(l: &keys::HelpLine) -> String {
-    format!("{:<10}{:<26}{}", l.keys.join(" "), l.help, l.command)
-        .trim_end()
-        .to_string()
+/// `p` made absolute against the current folder (as typed where that fails, e.g. on the web).
+pub fn absolute_path(p: &str) -> String {
+    let p = p.trim();
+    std::path::absolute(p)
+        .map(|a| a.display().to_string())
+        .unwrap_or_else(|_| p.to_string())
+}
+
+/// An export box's first path: `name` in the current folder, absolute.
+fn default_export_path(name: &str) -> String {
+    absolute_path(name)
 }
 
 /// The last two components of a path, for the header.

@@ -1,16 +1,14 @@
 //! The analysis panels: codebook usage (an egui_plot bar chart), the clicked code's instructions
-//! and dataset steps, the skill timeline, the reconstruction and the skill-word heatmap. They
-//! read the session's view and turn clicks into command lines; none of them changes the session.
+//! and dataset steps, the skill timeline with its legend and the reconstruction (the skill-word
+//! heatmap is in [`super::heatmap`]). They read the session's view and turn clicks into command
+//! lines; none of them changes the session.
 
 use super::{skill_color, LcsdApp, ACCENT, BAD, DIM, OK, WARN};
-use egui::{pos2, vec2, Align2, Color32, CornerRadius, FontId, Rect, RichText, Sense, Stroke, Ui};
+use egui::{pos2, vec2, Color32, CornerRadius, FontId, Rect, RichText, Sense, Stroke, Ui};
 use egui_plot::{Bar, BarChart, MarkerShape, Plot, PlotPoint, Points};
-use lcsd::eval::MapNorm;
-use lcsd::frontend::style;
-use lcsd::report::Heatmap;
 use lcsd::session::{skill_runs, Focus};
 
-fn section(ui: &mut Ui, title: &str, add: impl FnOnce(&mut Ui)) {
+pub(super) fn section(ui: &mut Ui, title: &str, add: impl FnOnce(&mut Ui)) {
     egui::Frame::group(ui.style())
         .inner_margin(egui::Margin::same(8))
         .show(ui, |ui| {
@@ -71,6 +69,7 @@ pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
             );
         }
         let selected = app.selected_code;
+        let lit = app.highlighted_codes();
         let bars: Vec<Bar> = s
             .counts
             .iter()
@@ -80,7 +79,7 @@ pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
                     .width(0.8)
                     .name(format!("z{k}"))
                     .fill(skill_color(k as u32));
-                if selected == Some(k as u32) {
+                if lit.contains(&(k as u32)) {
                     b = b.stroke(Stroke::new(2.5, Color32::WHITE));
                 }
                 b
@@ -142,6 +141,7 @@ pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
             if let Some(x) = hovered_x {
                 let k = x.round();
                 if k >= 0.0 && (k as usize) < m {
+                    app.clear_word();
                     app.select_code(k as u32);
                 }
             }
@@ -156,14 +156,34 @@ pub fn codebook(app: &mut LcsdApp, ui: &mut Ui) {
                 let text =
                     RichText::new(format!("z{k}")).color(if n == 0 { BAD } else { skill_color(k) });
                 if ui
-                    .selectable_label(selected == Some(k), text)
+                    .selectable_label(selected == Some(k) || lit.contains(&k), text)
                     .on_hover_text(format!("code z{k}: {n} steps"))
                     .clicked()
                 {
+                    app.clear_word();
                     app.select_code(k);
                 }
             }
         });
+        let mut export = false;
+        ui.horizontal(|ui| {
+            let label = ui.label("export to");
+            ui.add(
+                egui::TextEdit::singleline(&mut app.codebook_export_path)
+                    .id_salt("codebook-export-path")
+                    .desired_width((ui.available_width() - 160.0).max(160.0)),
+            )
+            .labelled_by(label.id);
+            export = ui.button("Export codebook PNG").clicked();
+        });
+        if export {
+            app.codebook_export_path = super::absolute_path(&app.codebook_export_path);
+            let line = format!(
+                "export codebook {}",
+                lcsd::session::quote(&app.codebook_export_path)
+            );
+            app.submit(&line);
+        }
     });
 }
 
@@ -279,8 +299,24 @@ pub fn code_details(app: &mut LcsdApp, ui: &mut Ui) {
     }
 }
 
-/// The skill timeline of the shown rollout or episode: one coloured cell per step, the shown
-/// frame marked; clicking a step shows that frame.
+/// A step number's spacing on the timeline: the smallest of 1, 2, 5, 10, 20, 50, ... steps that
+/// leaves `min_px` between ticks of cells `cell` wide.
+fn tick_every(cell: f32, min_px: f32) -> usize {
+    let mut base = 1usize;
+    loop {
+        for m in [1, 2, 5] {
+            if (base * m) as f32 * cell >= min_px {
+                return base * m;
+            }
+        }
+        base *= 10;
+    }
+}
+
+/// The skill timeline of the shown rollout or episode: one coloured cell per step, step numbers
+/// spaced below, the shown frame marked, the selected codes' steps outlined (the others dimmed),
+/// a legend of the colours; clicking a step shows that frame, clicking a legend entry selects
+/// its code. While a `run` is going, the steps taken since it started show as grey cells.
 pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
     let episode = app.view.focus == Focus::Episode;
     let per_step: Vec<Option<u32>> = match (&app.view.episode, episode) {
@@ -299,55 +335,106 @@ pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
             .map(|s| s.action.name().to_string())
             .collect(),
     };
+    // Steps of a running rollout not in the view yet.
+    let pending = match (episode, app.live_step()) {
+        (false, Some(n)) => n.saturating_sub(per_step.len()),
+        _ => 0,
+    };
     let title = if episode {
         "Skill timeline (dataset episode)"
     } else {
         "Skill timeline (rollout)"
     };
+    let lit = app.highlighted_codes();
     let mut click = None;
+    let mut select = None;
+    let mut labels = Vec::new();
     section(ui, title, |ui| {
-        if per_step.is_empty() {
+        let n = per_step.len() + pending;
+        if n == 0 {
             ui.label(RichText::new("No steps yet: Step or Run.").color(DIM));
             return;
         }
         let runs = skill_runs(&per_step);
-        let n = per_step.len();
         let width = ui.available_width();
         let cell = (width / n as f32).clamp(2.0, 18.0);
-        let rows = ((n as f32 * cell) / width).ceil().max(1.0) as usize;
         let per_row = ((width / cell).floor() as usize).max(1);
-        let h = 22.0;
-        let (resp, painter) =
-            ui.allocate_painter(vec2(width, rows as f32 * (h + 4.0)), Sense::click());
+        let rows = n.div_ceil(per_row);
+        let (h, axis) = (22.0, 14.0);
+        let row_h = h + axis + 2.0;
+        let (resp, painter) = ui.allocate_painter(vec2(width, rows as f32 * row_h), Sense::click());
         let at = |i: usize| {
             let (r, c) = (i / per_row, i % per_row);
             Rect::from_min_size(
-                resp.rect.min + vec2(c as f32 * cell, r as f32 * (h + 4.0)),
+                resp.rect.min + vec2(c as f32 * cell, r as f32 * row_h),
                 vec2(cell, h),
             )
         };
-        for (i, s) in per_step.iter().enumerate() {
+        for i in 0..n {
             let r = at(i).shrink2(vec2(if cell > 4.0 { 0.5 } else { 0.0 }, 0.0));
-            let c = s.map(skill_color).unwrap_or(Color32::from_gray(60));
+            let s = per_step.get(i).copied().flatten();
+            let mut c = s.map(skill_color).unwrap_or(Color32::from_gray(60));
+            if i >= per_step.len() {
+                c = Color32::from_gray(90);
+            } else if !lit.is_empty() && !s.is_some_and(|k| lit.contains(&k)) {
+                c = c.gamma_multiply(0.3);
+            }
             painter.rect_filled(r, CornerRadius::ZERO, c);
         }
-        // Label runs wide enough to hold their code.
-        for run in &runs {
-            let w = run.len as f32 * cell;
-            if w >= 22.0 && run.start / per_row == (run.start + run.len - 1) / per_row {
-                let r0 = at(run.start);
-                let center = pos2(r0.min.x + w / 2.0, r0.center().y);
-                painter.text(
-                    center,
-                    Align2::CENTER_CENTER,
-                    format!("z{}", run.skill),
-                    FontId::monospace(11.0),
-                    Color32::BLACK,
+        // The selected codes' runs, outlined.
+        for run in runs.iter().filter(|r| lit.contains(&r.skill)) {
+            for i in run.start..run.start + run.len {
+                let r = at(i);
+                painter.line_segment(
+                    [r.left_top(), r.right_top()],
+                    Stroke::new(2.0, Color32::WHITE),
+                );
+                painter.line_segment(
+                    [r.left_bottom(), r.right_bottom()],
+                    Stroke::new(2.0, Color32::WHITE),
                 );
             }
         }
+        // Label runs wide enough to hold their code with a margin.
+        let font = FontId::monospace(11.0);
+        for run in &runs {
+            let w = run.len as f32 * cell;
+            if run.start / per_row != (run.start + run.len - 1) / per_row {
+                continue;
+            }
+            let g = painter.layout_no_wrap(format!("z{}", run.skill), font.clone(), Color32::BLACK);
+            if g.size().x + 6.0 > w {
+                continue;
+            }
+            let r0 = at(run.start);
+            let rect = Rect::from_center_size(pos2(r0.min.x + w / 2.0, r0.center().y), g.size());
+            labels.push((format!("z{}", run.skill), rect));
+            painter.galley(rect.min, g, Color32::BLACK);
+        }
+        // Step numbers under the cells, spaced so that they never touch.
+        let widest = painter
+            .layout_no_wrap(format!("{}", n), FontId::proportional(10.0), DIM)
+            .size()
+            .x;
+        let every = tick_every(cell, widest + 10.0);
+        for i in (0..n).step_by(every) {
+            let r = at(i);
+            let g = painter.layout_no_wrap(i.to_string(), FontId::proportional(10.0), DIM);
+            // Each number starts at its step; one that would run past the row's end is left out.
+            let x = r.min.x + 1.0;
+            if x + g.size().x > resp.rect.max.x {
+                continue;
+            }
+            let rect = Rect::from_min_size(pos2(x, r.max.y + 1.0), g.size());
+            painter.line_segment(
+                [r.left_bottom(), r.left_bottom() + vec2(0.0, 2.0)],
+                Stroke::new(1.0, DIM),
+            );
+            labels.push((i.to_string(), rect));
+            painter.galley(rect.min, g, DIM);
+        }
         let cursor = app.view.frame_index;
-        if cursor < n {
+        if pending == 0 && cursor < per_step.len() {
             painter.rect_stroke(
                 at(cursor).expand(1.5),
                 CornerRadius::ZERO,
@@ -363,9 +450,9 @@ pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
         }
         let pick = |p: egui::Pos2| -> Option<usize> {
             let c = ((p.x - resp.rect.min.x) / cell).floor() as usize;
-            let r = ((p.y - resp.rect.min.y) / (h + 4.0)).floor() as usize;
+            let r = ((p.y - resp.rect.min.y) / row_h).floor() as usize;
             let i = r * per_row + c;
-            (c < per_row && i < n).then_some(i)
+            (c < per_row && i < per_step.len()).then_some(i)
         };
         if let Some(i) = resp.hover_pos().and_then(pick) {
             let text = format!(
@@ -380,12 +467,53 @@ pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
             }
             resp.on_hover_text_at_pointer(text);
         }
-        let distinct: std::collections::BTreeSet<u32> = runs.iter().map(|r| r.skill).collect();
+        if pending > 0 {
+            ui.label(
+                RichText::new(format!(
+                    "running: step {n} (grey: taken since the run started; their skills show when it ends)"
+                ))
+                .color(super::WARN),
+            );
+        }
+        // The legend: each code of the sequence, its colour and its steps.
+        let mut used: Vec<(u32, usize)> = Vec::new();
+        for k in per_step.iter().flatten() {
+            match used.iter_mut().find(|(c, _)| c == k) {
+                Some((_, m)) => *m += 1,
+                None => used.push((*k, 1)),
+            }
+        }
+        used.sort();
+        if !used.is_empty() {
+            ui.horizontal_wrapped(|ui| {
+                ui.spacing_mut().item_spacing.x = 10.0;
+                ui.label(RichText::new("legend").color(DIM));
+                for (k, m) in &used {
+                    ui.horizontal(|ui| {
+                        ui.spacing_mut().item_spacing.x = 3.0;
+                        let (r, _) = ui.allocate_exact_size(vec2(12.0, 12.0), Sense::hover());
+                        ui.painter()
+                            .rect_filled(r, CornerRadius::same(2), skill_color(*k));
+                        let on = lit.contains(k);
+                        let text = RichText::new(format!("z{k} · {m}")).monospace();
+                        if ui
+                            .selectable_label(on, text)
+                            .on_hover_text(format!("code z{k}: {m} steps here (click: select it)"))
+                            .clicked()
+                        {
+                            select = Some(*k);
+                        }
+                    });
+                }
+            });
+        }
+        let distinct = used.len();
         ui.label(
             RichText::new(format!(
-                "{n} steps · {} runs · {} distinct skills: {}",
+                "{} steps · {} runs · {} distinct skills: {}",
+                per_step.len(),
                 runs.len(),
-                distinct.len(),
+                distinct,
                 abbreviate(
                     &runs
                         .iter()
@@ -398,8 +526,13 @@ pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
             .color(DIM),
         );
     });
+    app.timeline_labels = labels;
     if let Some(i) = click {
         app.submit(&format!("frame {i}"));
+    }
+    if let Some(k) = select {
+        app.clear_word();
+        app.select_code(k);
     }
 }
 
@@ -493,158 +626,5 @@ pub fn recon(app: &mut LcsdApp, ui: &mut Ui) {
     });
     if go {
         app.submit("recon");
-    }
-}
-
-/// The style table's viridis.
-fn viridis(t: f64) -> Color32 {
-    super::grid::rgb(style::viridis(t))
-}
-
-/// The skill-word heatmap (codes × words), painted cell by cell; hovering shows the values,
-/// clicking a row selects its code.
-pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
-    let mut submit = None;
-    let mut select = None;
-    section(ui, "Skill-word map", |ui| {
-        let Some(r) = &app.view.map else {
-            ui.label(
-                RichText::new(
-                    "Which instruction words co-occur with which code, over the loaded data.",
-                )
-                .color(DIM),
-            );
-            app.heat_cells = None;
-            if ui.button("Build the map (map)").clicked() {
-                submit = Some("map".to_string());
-            }
-            return;
-        };
-        let m = &r.map;
-        ui.label(format!(
-            "{} codes × {} words over {} episodes · MI(code; word) = {:.3} bits",
-            m.num_codes,
-            m.words.len(),
-            r.episodes,
-            r.mi_bits
-        ));
-        ui.horizontal(|ui| {
-            for norm in MapNorm::ALL {
-                let label = match norm {
-                    MapNorm::Raw => "counts",
-                    MapNorm::PerCode => "P(word | code)",
-                    MapNorm::PerWord => "P(code | word)",
-                };
-                ui.selectable_value(&mut app.heat_norm, norm, label);
-            }
-        });
-        if m.words.is_empty() {
-            ui.label(
-                RichText::new("the map is empty (no words outside the stop words)").color(DIM),
-            );
-            return;
-        }
-        let h = Heatmap::of_map(String::new(), m, app.heat_norm);
-        let values = &h.values;
-        let vmax = values
-            .iter()
-            .flatten()
-            .copied()
-            .fold(0.0f64, f64::max)
-            .max(1e-12);
-        let words = m.words.len().min(40);
-        let label_w = 34.0;
-        let label_h = 84.0;
-        let cell = ((ui.available_width() - label_w) / words as f32).clamp(8.0, 26.0);
-        let ch = cell.min(18.0);
-        let size = vec2(
-            label_w + cell * words as f32,
-            label_h + ch * m.num_codes as f32,
-        );
-        let (resp, painter) = ui.allocate_painter(size, Sense::click());
-        let origin = resp.rect.min + vec2(label_w, label_h);
-        app.heat_cells = Some((origin, vec2(cell, ch)));
-        for (j, w) in h.cols.iter().take(words).enumerate() {
-            let p = pos2(origin.x + (j as f32 + 0.5) * cell, origin.y - 4.0);
-            let galley = painter.layout_no_wrap(
-                w.clone(),
-                FontId::proportional(11.0),
-                Color32::from_gray(200),
-            );
-            painter.add(
-                egui::epaint::TextShape::new(p, galley, Color32::from_gray(200))
-                    .with_angle_and_anchor(-std::f32::consts::FRAC_PI_2, Align2::LEFT_CENTER),
-            );
-        }
-        for (k, row) in values.iter().enumerate().take(m.num_codes) {
-            let y = origin.y + k as f32 * ch;
-            let selected = app.selected_code == Some(k as u32);
-            painter.text(
-                pos2(origin.x - 4.0, y + ch / 2.0),
-                Align2::RIGHT_CENTER,
-                &h.rows[k],
-                FontId::monospace(11.0),
-                if selected {
-                    Color32::WHITE
-                } else {
-                    skill_color(k as u32)
-                },
-            );
-            for (j, &v) in row.iter().enumerate().take(words) {
-                let r = Rect::from_min_size(pos2(origin.x + j as f32 * cell, y), vec2(cell, ch));
-                painter.rect_filled(r.shrink(0.5), CornerRadius::ZERO, viridis(v / vmax));
-            }
-            if selected {
-                painter.rect_stroke(
-                    Rect::from_min_size(pos2(origin.x, y), vec2(cell * words as f32, ch)),
-                    CornerRadius::ZERO,
-                    Stroke::new(1.5, Color32::WHITE),
-                    egui::StrokeKind::Outside,
-                );
-            }
-        }
-        if let Some(p) = resp.hover_pos() {
-            let j = ((p.x - origin.x) / cell).floor();
-            let k = ((p.y - origin.y) / ch).floor();
-            if j >= 0.0 && k >= 0.0 && (j as usize) < words && (k as usize) < m.num_codes {
-                let (j, k) = (j as usize, k as usize);
-                let count = m.counts[k][j];
-                let per = m.normalised(MapNorm::PerCode)[k][j];
-                let per_word = m.normalised(MapNorm::PerWord)[k][j];
-                if resp.clicked() {
-                    select = Some(k as u32);
-                }
-                resp.on_hover_text_at_pointer(format!(
-                    "z{k} × \"{}\"\ncount {count}\nP(word | code) {per:.3}\nP(code | word) {per_word:.3}",
-                    m.words[j]
-                ));
-            }
-        }
-        if m.words.len() > words {
-            ui.label(
-                RichText::new(format!(
-                    "the {words} most frequent of {} words",
-                    m.words.len()
-                ))
-                .color(DIM),
-            );
-        }
-        ui.horizontal(|ui| {
-            ui.label("export");
-            ui.add(egui::TextEdit::singleline(&mut app.export_path).desired_width(160.0));
-            if ui.button("Export heatmap PNG").clicked() {
-                let norm = app.heat_norm.name();
-                submit = Some(format!(
-                    "export heatmap {} {norm}",
-                    lcsd::session::quote(&app.export_path)
-                ));
-            }
-        });
-    });
-    if let Some(l) = submit {
-        app.submit(&l);
-    }
-    if let Some(k) = select {
-        app.select_code(k);
     }
 }

@@ -19,7 +19,7 @@
 mod app;
 
 use app::backend::Inline;
-use app::{Backend, Event, LcsdApp, Query};
+use app::{Backend, Event, LcsdApp};
 use lcsd::session::{parse, Command, Progress, Session, WorkerEvent};
 use std::cell::RefCell;
 use std::collections::VecDeque;
@@ -59,7 +59,6 @@ struct Fetch {
 
 enum Held {
     Line(String),
-    Ask(Query),
 }
 
 /// The inline session, with `load` lines held back until their files are fetched.
@@ -87,7 +86,6 @@ impl Web {
                 return;
             };
             match job {
-                Held::Ask(q) => self.inline.ask(q),
                 Held::Line(line) => {
                     if let Some((dir, groups)) = parse(&line).ok().as_ref().and_then(files_for) {
                         let missing = groups
@@ -142,11 +140,6 @@ impl Web {
 impl Backend for Web {
     fn submit(&mut self, line: String) {
         self.held.push_back(Held::Line(line));
-        self.release();
-    }
-
-    fn ask(&mut self, q: Query) {
-        self.held.push_back(Held::Ask(q));
         self.release();
     }
 

@@ -1,16 +1,21 @@
-//! Read-only questions the GUI asks the session beside its commands: which dataset instructions
-//! and steps use a skill code (clicking a code in the codebook chart). Nothing here changes the
-//! session; the GUI asks between commands, on the session's thread.
+//! `code N`: where the loaded dataset uses one skill code (the GUI's click on a code in the
+//! codebook chart is this command): the steps with the code in force, as `codebook data` counts
+//! them, the episodes and instructions that use it and its runs of consecutive steps.
 
-use super::state::episode_skill_ids;
+use super::browse::episode_skill_ids;
+use super::error::{Result as R, SessionError};
+use super::state::abbreviate;
 use super::{Progress, Session};
 use crate::data::Dataset;
 use serde::Serialize;
+use std::fmt;
 
 /// Instructions listed by [`code_usage`].
 const MAX_INSTRUCTIONS: usize = 40;
 /// Step runs listed by [`code_usage`].
 const MAX_RUNS: usize = 60;
+/// Instructions and runs `code N` prints (its JSON has all that [`code_usage`] lists).
+const SHOWN: usize = 10;
 
 /// A run of consecutive dataset steps in which one code is in force.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -40,30 +45,47 @@ pub struct CodeUsage {
 }
 
 impl Session {
+    /// `code N`.
+    pub(super) fn code(
+        &mut self,
+        code: u32,
+        on_progress: &mut dyn FnMut(&Progress) -> bool,
+    ) -> R<CodeUsage> {
+        let m = self.skill_checkpoint("code")?.policy.cfg.num_codes;
+        if self.data.is_none() {
+            return Err(SessionError::NeedsData { what: "code" });
+        }
+        if code as usize >= m {
+            return Err(SessionError::InvalidArgument(format!(
+                "code {code} does not exist: the checkpoint has {m} codes (0..={})",
+                m.saturating_sub(1)
+            )));
+        }
+        let skills = self.dataset_skills(on_progress)?;
+        let ids: Vec<Vec<u32>> = skills
+            .iter()
+            .map(|ep| ep.iter().map(|s| s.0).collect())
+            .collect();
+        let ds = self.data.as_ref().ok_or(SessionError::NoData)?;
+        let usage = code_usage(ds, &ids, code);
+        self.code = Some(usage.clone());
+        Ok(usage)
+    }
+
     /// The skill in force at every step of every dataset episode, as `codebook` and `map` count
     /// them (a checkpoint with skills and a dataset must be loaded). `on_progress` returning false
     /// stops early.
     pub fn dataset_skill_ids(
         &self,
         on_progress: &mut dyn FnMut(&Progress) -> bool,
-    ) -> Result<Vec<Vec<u32>>, String> {
-        let Some(c) = self.checkpoint() else {
-            return Err("no checkpoint loaded: `load checkpoint PATH` first".into());
-        };
-        if !c.policy.cfg.method.uses_skills() {
-            return Err(format!(
-                "a {} checkpoint has no skill codes",
-                c.policy.cfg.method
-            ));
-        }
-        let Some(ds) = self.dataset() else {
-            return Err("no dataset loaded: `load data PATH` first".into());
-        };
+    ) -> R<Vec<Vec<u32>>> {
+        let c = self.skill_checkpoint("counting the dataset's skills")?;
+        let ds = self.dataset().ok_or(SessionError::NoData)?;
         let n = ds.len_episodes();
         let mut out = Vec::with_capacity(n);
         for (i, ep) in ds.iter().enumerate() {
-            let emb = c.cache.get(ep.instruction).map_err(|e| e.to_string())?;
-            let ids = episode_skill_ids(c, &ep, &emb).map_err(|e| e.0)?;
+            let emb = c.cache.get(ep.instruction)?;
+            let ids = episode_skill_ids(c, &ep, &emb)?;
             out.push(ids.into_iter().map(|s| s.0).collect());
             if (i % 16 == 15 || i + 1 == n)
                 && !on_progress(&Progress::new(
@@ -72,10 +94,51 @@ impl Session {
                     n as u64,
                 ))
             {
-                return Err("cancelled".into());
+                return Err(SessionError::Cancelled);
             }
         }
         Ok(out)
+    }
+}
+
+/// `code N`'s lines: the totals, the instructions that use it most and its first runs.
+impl fmt::Display for CodeUsage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let z = self.code;
+        if self.steps == 0 {
+            return write!(
+                f,
+                "code {z}: a dead code: none of the {} dataset steps uses it",
+                self.total_steps
+            );
+        }
+        writeln!(
+            f,
+            "code {z}: {} of {} dataset steps ({:.1}%) in {} episodes, {} runs, {} distinct instructions",
+            self.steps,
+            self.total_steps,
+            100.0 * self.steps as f64 / self.total_steps.max(1) as f64,
+            self.episodes,
+            self.total_runs,
+            self.distinct_instructions
+        )?;
+        writeln!(f, "instructions (steps in code {z}):")?;
+        for (text, n) in self.instructions.iter().take(SHOWN) {
+            writeln!(f, "  {n:>5}  {text}")?;
+        }
+        if self.distinct_instructions > SHOWN {
+            writeln!(f, "  ... {} more", self.distinct_instructions - SHOWN)?;
+        }
+        let runs: Vec<String> = self
+            .runs
+            .iter()
+            .map(|r| format!("{}:{}..{}", r.episode, r.start, r.start + r.len - 1))
+            .collect();
+        write!(f, "runs (episode:steps): {}", abbreviate(&runs, SHOWN, " "))?;
+        if self.total_runs > self.runs.len() {
+            write!(f, " (first {} of {})", self.runs.len(), self.total_runs)?;
+        }
+        Ok(())
     }
 }
 
