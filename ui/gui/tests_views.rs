@@ -137,7 +137,15 @@ fn heatmap_labels_fit_and_a_colour_bar_shows_the_scale_item8() {
     let l = h.state().heat.clone().unwrap();
     let max = top(MapNorm::Raw).round() as i64;
     assert_eq!(l.ticks.last().unwrap().0, max.to_string());
-    h.get_by_label(&format!("colour: count, 0 (dark) to {max} (yellow)"));
+    let caption = h
+        .get_by_label(&format!("colour: count, 0 (dark) to {max} (yellow)"))
+        .rect();
+    // What follows the map is laid out below it, not over its cells.
+    assert!(
+        caption.min.y >= l.area.max.y - 0.5,
+        "the caption at {caption:?} overlaps the map {:?}",
+        l.area
+    );
 }
 
 #[test]

@@ -271,7 +271,10 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
         layout.bar = bar;
         let n_ticks = if bar.height() >= 120.0 { 5 } else { 3 };
         let counts = app.heat_norm == MapNorm::Raw;
-        for i in 0..n_ticks {
+        // Top tick first, bottom tick last: `ui.put` leaves the cursor below the rect it was
+        // given, so the last label put must be the lowest one, or the widgets after the map
+        // would be laid out over it.
+        for i in (0..n_ticks).rev() {
             let f = i as f64 / (n_ticks - 1) as f64;
             let v = vmin + f * (vmax - vmin);
             let y = bar.max.y - f as f32 * bar.height();
@@ -288,6 +291,7 @@ pub fn heatmap(app: &mut LcsdApp, ui: &mut Ui) {
             );
             layout.ticks.push((text, rect));
         }
+        layout.ticks.reverse();
         if let Some(p) = resp.hover_pos().filter(|p| layout.area.contains(*p)) {
             let j = ((p.x - layout.origin.x) / layout.cell.x).floor();
             let k = ((p.y - layout.origin.y) / layout.cell.y).floor();
