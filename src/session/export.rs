@@ -20,20 +20,14 @@ impl Session {
         if r.map.words.is_empty() {
             return Err(SessionError::EmptyMap);
         }
-        let method = self
-            .ckpt
-            .as_ref()
-            .map_or("?".into(), |c| c.policy.cfg.method.to_string());
-        let level = self
-            .data
-            .as_ref()
-            .map_or("?".into(), |d| d.level().to_string());
-        let title = format!(
-            "{method} · {level} · skill-word map ({})\nMI {:.3} bits over {} episodes",
-            norm.name(),
-            r.mi_bits,
-            r.episodes
-        );
+        let title = self
+            .figure_title("skill-word map")
+            .norm(norm)
+            .note(format!(
+                "MI {:.3} bits over {} episodes",
+                r.mi_bits, r.episodes
+            ))
+            .text();
         let h = crate::report::Heatmap::of_map(title, &r.map, norm);
         crate::report::heatmap_png(path, &h)?;
         Ok(HeatmapExport {
@@ -42,6 +36,23 @@ impl Session {
             codes: h.rows.len(),
             words: h.cols.len(),
         })
+    }
+
+    /// The project's one title scheme (`report::FigureTitle`) for a figure of the loaded
+    /// checkpoint and dataset.
+    fn figure_title(&self, what: &str) -> crate::report::FigureTitle {
+        let mut t = crate::report::FigureTitle::new(what);
+        if let Some(c) = &self.ckpt {
+            t = t
+                .method(c.policy.cfg.method.name())
+                .checkpoint(c.dir.display().to_string(), Some(c.meta.iteration));
+        }
+        if let Some(d) = &self.data {
+            t = t
+                .level(d.level().to_string())
+                .dataset(d.dir().display().to_string());
+        }
+        t
     }
 
     pub(super) fn export_codebook(
@@ -54,12 +65,12 @@ impl Session {
             self.codebook(None, on_progress)?;
         }
         let r = self.codebook.as_ref().expect("just computed");
-        let method = self
-            .ckpt
-            .as_ref()
-            .map_or("?".into(), |c| c.policy.cfg.method.to_string());
+        let title = self
+            .figure_title("codebook usage")
+            .note(format!("codes chosen on the {}", r.source.name()))
+            .text();
         let chart = crate::report::CodebookChart {
-            title: format!("{method} · codebook usage ({})", r.source.name()),
+            title,
             counts: r.stats.counts.clone(),
             perplexity: Some(r.stats.perplexity),
             verdict: Some(r.stats.verdict.clone()),
