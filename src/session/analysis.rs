@@ -42,6 +42,18 @@ impl Session {
         if let Some(s) = &self.data_skills {
             return Ok(s.clone());
         }
+        let out = self.compute_dataset_skills(on_progress)?;
+        let out = Arc::new(out);
+        self.data_skills = Some(out.clone());
+        Ok(out)
+    }
+
+    /// The skill in force at every step of every dataset episode, computed afresh (a checkpoint
+    /// with skills and a dataset must be loaded); `on_progress` returning false stops early.
+    pub(super) fn compute_dataset_skills(
+        &self,
+        on_progress: &mut dyn FnMut(&Progress) -> bool,
+    ) -> R<Vec<Vec<SkillId>>> {
         let c = self.skill_checkpoint("counting the dataset's skills")?;
         let Some(ds) = &self.data else {
             return Err(SessionError::NoData);
@@ -66,8 +78,6 @@ impl Session {
                 return Err(SessionError::Cancelled);
             }
         }
-        let out = Arc::new(out);
-        self.data_skills = Some(out.clone());
         Ok(out)
     }
 

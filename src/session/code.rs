@@ -2,7 +2,6 @@
 //! codebook chart is this command): the steps with the code in force, as `codebook data` counts
 //! them, the episodes and instructions that use it and its runs of consecutive steps.
 
-use super::browse::episode_skill_ids;
 use super::error::{Result as R, SessionError};
 use super::state::abbreviate;
 use super::{Progress, Session};
@@ -79,25 +78,11 @@ impl Session {
         &self,
         on_progress: &mut dyn FnMut(&Progress) -> bool,
     ) -> R<Vec<Vec<u32>>> {
-        let c = self.skill_checkpoint("counting the dataset's skills")?;
-        let ds = self.dataset().ok_or(SessionError::NoData)?;
-        let n = ds.len_episodes();
-        let mut out = Vec::with_capacity(n);
-        for (i, ep) in ds.iter().enumerate() {
-            let emb = c.cache.get(ep.instruction)?;
-            let ids = episode_skill_ids(c, &ep, &emb)?;
-            out.push(ids.into_iter().map(|s| s.0).collect());
-            if (i % 16 == 15 || i + 1 == n)
-                && !on_progress(&Progress::new(
-                    "skills of the dataset's episodes",
-                    i as u64 + 1,
-                    n as u64,
-                ))
-            {
-                return Err(SessionError::Cancelled);
-            }
-        }
-        Ok(out)
+        let skills = self.compute_dataset_skills(on_progress)?;
+        Ok(skills
+            .into_iter()
+            .map(|ep| ep.into_iter().map(|s| s.0).collect())
+            .collect())
     }
 }
 
