@@ -182,6 +182,7 @@ fn panel(title: &str, log_y: bool, points: Vec<(f64, f64)>) -> CurvePanel {
         curves: vec![Curve {
             name: "run-a".into(),
             points,
+            intervals: vec![],
         }],
     }
 }
@@ -196,6 +197,7 @@ fn curves_write_a_png_of_their_size() {
     p.curves.push(Curve {
         name: "run-b".into(),
         points: loss.iter().map(|(x, y)| (*x, y * 1.3)).collect(),
+        intervals: vec![],
     });
     let panels = vec![
         p,

@@ -113,7 +113,7 @@ pub fn estimate_seconds(cell: &Cell, rows: &[Row]) -> Option<f64> {
     let total = |r: &Row| r.train.as_ref().map_or(0.0, |t| t.seconds) + r.eval_seconds;
     let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     let m = cell.method_name();
-    let level = cell.level.short_name();
+    let level = cell.level;
     let pick = |f: &dyn Fn(&Row) -> bool| mean(rows.iter().filter(|r| f(r)).map(total).collect());
     let trained = cell.method.is_some();
     pick(&|r| r.method == m && r.level == level)

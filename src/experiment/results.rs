@@ -1,9 +1,10 @@
 //! Rows and the results file: one JSON row per finished cell, read back tolerating a partial
 //! last line and appended with one write and an fsync.
 
-use super::common::{file_err, parse_level, Result, RANDOM, ROW_FORMAT, ROW_VERSION};
+use super::common::{file_err, Result, RANDOM, ROW_FORMAT, ROW_VERSION};
 use super::protocol::{Cell, Plan};
 use super::v1;
+use crate::env::babyai::Level;
 use crate::eval::{CapResult, LisaCap};
 use serde::{Deserialize, Serialize};
 use std::io::{Read, Seek, Write};
@@ -84,8 +85,9 @@ pub struct HeldoutFigures {
 pub struct Row {
     pub format: String,
     pub version: u32,
-    /// Short level name (`GoToSeq`).
-    pub level: String,
+    /// The level, written as its short name (`GoToSeq`).
+    #[serde(with = "crate::env::babyai::levels::level_short")]
+    pub level: Level,
     /// Method preset name, or `random` for the floor.
     pub method: String,
     /// Training seed.
@@ -132,7 +134,7 @@ impl Row {
     }
 
     pub(super) fn matches(&self, cell: &Cell, hash: &str) -> bool {
-        self.level == cell.level.short_name()
+        self.level == cell.level
             && self.method == cell.method_name()
             && self.seed == cell.seed
             && self.protocol_hash == hash
@@ -298,7 +300,6 @@ pub fn append_row(path: &Path, row: &Row) -> Result<Vec<String>> {
 impl Plan {
     /// Whether `row` belongs to this protocol (a level of it and that level's hash).
     pub fn owns(&self, row: &Row) -> bool {
-        parse_level(&row.level)
-            .is_ok_and(|l| self.levels.contains(&l) && row.protocol_hash == self.hash(l))
+        self.levels.contains(&row.level) && row.protocol_hash == self.hash(row.level)
     }
 }

@@ -410,7 +410,7 @@ fn run_cell(
         return Ok(Row {
             format: ROW_FORMAT.into(),
             version: ROW_VERSION,
-            level: lname.into(),
+            level: cell.level,
             method: RANDOM.into(),
             seed: cell.seed,
             protocol: plan.protocol.name.clone(),
@@ -609,7 +609,7 @@ fn run_cell(
     Ok(Row {
         format: ROW_FORMAT.into(),
         version: ROW_VERSION,
-        level: lname.into(),
+        level: cell.level,
         method: method.name().into(),
         seed: cell.seed,
         protocol: plan.protocol.name.clone(),

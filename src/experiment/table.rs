@@ -104,7 +104,7 @@ pub fn table(plan: &Plan, rows: &[Row], legacy_rows: usize) -> String {
         .iter()
         .filter_map(|&l| {
             mine.iter()
-                .find(|r| r.level == l.short_name())
+                .find(|r| r.level == l)
                 .map(|r| format!("{} {}", l.short_name(), r.lisa_cap.steps))
         })
         .collect();
@@ -175,7 +175,7 @@ pub fn table(plan: &Plan, rows: &[Row], legacy_rows: usize) -> String {
         let mut v: Vec<&Row> = mine
             .iter()
             .copied()
-            .filter(|r| r.level == l.short_name() && r.method == m)
+            .filter(|r| r.level == l && r.method == m)
             .collect();
         v.sort_by_key(|r| r.seed);
         v.dedup_by_key(|r| r.seed);

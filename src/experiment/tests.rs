@@ -79,7 +79,7 @@ fn row(plan: &Plan, level: &str, method: &str, seed: u64, k_level: usize, k_lisa
     Row {
         format: ROW_FORMAT.into(),
         version: ROW_VERSION,
-        level: lv.short_name().into(),
+        level: lv,
         method: method.into(),
         seed,
         protocol: plan.protocol.name.clone(),

@@ -67,6 +67,22 @@ fn validate(panels: &[CurvePanel]) -> Result<(), ReportError> {
                 .into(),
         ));
     }
+    for c in panels.iter().flat_map(|p| &p.curves) {
+        if !c.intervals.is_empty() && c.intervals.len() != c.points.len() {
+            return Err(ReportError::Invalid(format!(
+                "curves: curve '{}' has {} error bars for {} points",
+                c.name,
+                c.intervals.len(),
+                c.points.len()
+            )));
+        }
+        if let Some((lo, hi)) = c.intervals.iter().find(|(lo, hi)| lo > hi) {
+            return Err(ReportError::Invalid(format!(
+                "curves: curve '{}' has an error bar whose low end {lo} is above its high end {hi}",
+                c.name
+            )));
+        }
+    }
     Ok(())
 }
 
@@ -324,7 +340,32 @@ fn draw_panel(
                 .collect()
         })
         .collect();
-    let all: Vec<(f64, f64)> = pts.iter().flatten().copied().collect();
+    // Error bars (x, low, high) of the usable points, in the plotted space.
+    let bars: Vec<Vec<(f64, f64, f64)>> = p
+        .curves
+        .iter()
+        .map(|c| {
+            c.points
+                .iter()
+                .zip(&c.intervals)
+                .filter(|(pt, (lo, hi))| {
+                    usable(p, **pt) && usable(p, (pt.0, *lo)) && usable(p, (pt.0, *hi))
+                })
+                .map(|((x, _), (lo, hi))| {
+                    let t = |v: f64| if p.log_y { v.log10() } else { v };
+                    (*x, t(*lo), t(*hi))
+                })
+                .collect()
+        })
+        .collect();
+    let mut all: Vec<(f64, f64)> = pts.iter().flatten().copied().collect();
+    if !all.is_empty() {
+        all.extend(
+            bars.iter()
+                .flatten()
+                .flat_map(|(x, lo, hi)| [(*x, *lo), (*x, *hi)]),
+        );
+    }
     let frame = |root: &Area<'_>| {
         root.draw(&Rectangle::new(
             [(x0 * k, y0 * k), ((x0 + w) * k, (y0 + h) * k)],
@@ -360,6 +401,12 @@ fn draw_panel(
     // Iterations start at 1 (or 10); show the axis from 0 rather than from the first log line.
     if xlo > 0.0 && xlo < 0.1 * (xhi - xlo) {
         xlo = 0.0;
+    }
+    // Whiskers at the first and last points would sit on the frame: leave them room.
+    if bars.iter().any(|b| !b.is_empty()) {
+        let d = (xhi - xlo) * 0.04;
+        xlo -= d;
+        xhi += d;
     }
     if yhi <= ylo {
         let d = if p.log_y {
@@ -449,7 +496,7 @@ fn draw_panel(
     )?;
 
     // The curves, in the order given (later ones on top).
-    for (c, pts) in p.curves.iter().zip(&pts) {
+    for ((c, pts), bars) in p.curves.iter().zip(&pts).zip(&bars) {
         let col = colour_of
             .get(c.name.as_str())
             .copied()
@@ -463,8 +510,11 @@ fn draw_panel(
                 .map_err(draw_err)?;
         } else if px.len() >= SMOOTH_FROM {
             // Noisy per-batch values: faint as logged, solid as a centred moving average.
-            root.draw(&PathElement::new(px, col.mix(0.28).stroke_width(k as u32)))
-                .map_err(draw_err)?;
+            root.draw(&PathElement::new(
+                px.clone(),
+                col.mix(0.28).stroke_width(k as u32),
+            ))
+            .map_err(draw_err)?;
             let sm: Vec<(i32, i32)> = moving_average(pts)
                 .iter()
                 .map(|(x, y)| ((mx(*x) * kf).round() as i32, (my(*y) * kf).round() as i32))
@@ -480,6 +530,26 @@ fn draw_panel(
                     col.stroke_width(2 * k as u32),
                 ))
                 .map_err(draw_err)?;
+            }
+        }
+        // Error bars: a whisker with caps from low to high, and the point marked on it.
+        for &(x, lo, hi) in bars {
+            let tx = (mx(x) * kf).round() as i32;
+            let (tlo, thi) = ((my(lo) * kf).round() as i32, (my(hi) * kf).round() as i32);
+            let cap = 5 * k;
+            for seg in [
+                vec![(tx, tlo), (tx, thi)],
+                vec![(tx - cap, tlo), (tx + cap, tlo)],
+                vec![(tx - cap, thi), (tx + cap, thi)],
+            ] {
+                root.draw(&PathElement::new(seg, col.stroke_width(2 * k as u32)))
+                    .map_err(draw_err)?;
+            }
+        }
+        if !bars.is_empty() {
+            for &pt in &px {
+                root.draw(&Circle::new(pt, 4 * k, col.filled()))
+                    .map_err(draw_err)?;
             }
         }
     }
@@ -738,6 +808,7 @@ pub fn run_curves_of(
                     .into_iter()
                     .filter(|(_, v)| !log_y || *v > 0.0)
                     .collect(),
+                intervals: Vec::new(),
             })
             // A series that is exactly 0 at every logged iteration is a part the method does
             // not have (the reconstruction of a method without a decoder, the codebook figures

@@ -93,6 +93,11 @@ pub struct Curve {
     /// Legend entry; curves with the same name in different panels share a colour.
     pub name: String,
     pub points: Vec<(f64, f64)>,
+    /// Error bars: `(low, high)` in y units, one per point, drawn as whiskers with the points
+    /// marked (e.g. the Wilson 95% interval of an evaluated success rate). Empty: none. Its
+    /// length must then equal `points`' (checked when drawing).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub intervals: Vec<(f64, f64)>,
 }
 
 /// One chart of a curves figure.

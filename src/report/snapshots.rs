@@ -17,6 +17,9 @@ pub struct SnapshotPoint {
     pub transitions: Option<f64>,
     pub success_rate: f64,
     pub episodes: u64,
+    /// The Wilson 95% interval of the success rate (the summary's `successes` of `episodes`;
+    /// None: the summary does not say how many episodes it ran).
+    pub ci95: Option<(f64, f64)>,
 }
 
 fn parse_err(path: &Path, msg: impl Into<String>) -> ReportError {
@@ -105,12 +108,25 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
             .as_f64()
             .filter(|r| (0.0..=1.0).contains(r))
             .ok_or_else(|| parse_err(&summary, "no `success_rate` in [0, 1]"))?;
+        let episodes = v["episodes"].as_u64().unwrap_or(0);
+        // Successes as counted, else as the rate implies (older summaries).
+        let successes = v["successes"]
+            .as_u64()
+            .unwrap_or_else(|| (rate * episodes as f64).round() as u64);
+        if successes > episodes && episodes > 0 {
+            return Err(parse_err(
+                &summary,
+                format!("`successes` {successes} is more than `episodes` {episodes}"),
+            ));
+        }
         out.push(SnapshotPoint {
             iteration: it,
             elapsed_s: elapsed.get(&it).copied(),
             transitions: transitions_at(it),
             success_rate: rate,
-            episodes: v["episodes"].as_u64().unwrap_or(0),
+            episodes,
+            ci95: (episodes > 0)
+                .then(|| crate::eval::stats::wilson(successes, episodes, crate::eval::stats::Z_95)),
         });
     }
     if out.is_empty() {
@@ -125,7 +141,9 @@ pub fn run_snapshots(run: &Path) -> Result<Vec<SnapshotPoint>, ReportError> {
 
 /// Three panels: success (%) against optimizer steps, against transitions trained on (which
 /// puts batches of different units on one axis) and against training minutes, one curve per run
-/// (named by [`super::run_label`]).
+/// (named by [`super::run_label`]). Each point carries its Wilson 95% interval as an error bar
+/// when every snapshot of the run says how many episodes it ran (a line through a few
+/// evaluated points overstates a trend that their binomial error does not support).
 pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError> {
     let mut by_steps = Vec::new();
     let mut by_transitions = Vec::new();
@@ -133,46 +151,51 @@ pub fn snapshot_curves(runs: &[PathBuf]) -> Result<Vec<CurvePanel>, ReportError>
     for run in runs {
         let pts = run_snapshots(run)?;
         let name = super::run_label(run);
-        by_steps.push(Curve {
-            name: name.clone(),
-            points: pts
-                .iter()
-                .map(|p| (p.iteration as f64, 100.0 * p.success_rate))
-                .collect(),
-        });
-        by_transitions.push(Curve {
-            name: name.clone(),
-            points: pts
-                .iter()
-                .filter_map(|p| p.transitions.map(|t| (t / 1e6, 100.0 * p.success_rate)))
-                .collect(),
-        });
-        by_minutes.push(Curve {
-            name,
-            points: pts
-                .iter()
-                .filter_map(|p| p.elapsed_s.map(|e| (e / 60.0, 100.0 * p.success_rate)))
-                .collect(),
-        });
+        let all_bars = pts.iter().all(|p| p.ci95.is_some());
+        let curve = |name: String, x: &dyn Fn(&SnapshotPoint) -> Option<f64>| {
+            let kept: Vec<&SnapshotPoint> = pts.iter().filter(|p| x(p).is_some()).collect();
+            Curve {
+                name,
+                points: kept
+                    .iter()
+                    .map(|p| (x(p).unwrap_or(f64::NAN), 100.0 * p.success_rate))
+                    .collect(),
+                intervals: if all_bars {
+                    kept.iter()
+                        .filter_map(|p| p.ci95.map(|(lo, hi)| (100.0 * lo, 100.0 * hi)))
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+            }
+        };
+        by_steps.push(curve(name.clone(), &|p| Some(p.iteration as f64)));
+        by_transitions.push(curve(name.clone(), &|p| p.transitions.map(|t| t / 1e6)));
+        by_minutes.push(curve(name, &|p| p.elapsed_s.map(|e| e / 60.0)));
     }
+    let y_label = if by_steps.iter().any(|c| !c.intervals.is_empty()) {
+        "success (%), Wilson 95% bars"
+    } else {
+        "success (%)"
+    };
     Ok(vec![
         CurvePanel {
             title: "success vs optimizer steps".into(),
-            y_label: "success (%)".into(),
+            y_label: y_label.into(),
             log_y: false,
             curves: by_steps,
             x_label: Some("optimizer steps".into()),
         },
         CurvePanel {
             title: "success vs transitions trained on".into(),
-            y_label: "success (%)".into(),
+            y_label: y_label.into(),
             log_y: false,
             curves: by_transitions,
             x_label: Some("transitions (millions, from the logged batches)".into()),
         },
         CurvePanel {
             title: "success vs training time".into(),
-            y_label: "success (%)".into(),
+            y_label: y_label.into(),
             log_y: false,
             curves: by_minutes,
             x_label: Some("training minutes (wall clock)".into()),
@@ -223,6 +246,42 @@ mod tests {
         assert_eq!(pts[1].transitions, Some(1_000_000.0));
         assert_eq!(panels[1].curves[0].points[1], (1.0, 40.0));
         assert_eq!(panels[2].curves[0].points, vec![(0.5, 25.0), (1.0, 40.0)]);
+        // Error bars: the Wilson 95% interval of 50 of 200 (older summaries: successes from the
+        // rate), one per plotted point, around the point.
+        let (lo, hi) = crate::eval::stats::wilson(50, 200, crate::eval::stats::Z_95);
+        assert_eq!(pts[0].ci95, Some((lo, hi)));
+        assert_eq!(panels[0].curves[0].intervals[0], (100.0 * lo, 100.0 * hi));
+        assert!((19.5..20.0).contains(&(100.0 * lo)) && (31.0..31.7).contains(&(100.0 * hi)));
+        for panel in &panels {
+            let c = &panel.curves[0];
+            assert_eq!(c.intervals.len(), c.points.len(), "{}", panel.title);
+            for ((_, y), (lo, hi)) in c.points.iter().zip(&c.intervals) {
+                assert!(lo < y && y < hi, "{} {lo} {y} {hi}", panel.title);
+            }
+        }
+        // The figure draws (the whiskers are drawn in the curve's colour: the PNG differs from
+        // the same figure without them).
+        let with = crate::report::curves_png_bytes("t", &panels).unwrap();
+        let mut bare = panels.clone();
+        bare.iter_mut()
+            .for_each(|p| p.curves.iter_mut().for_each(|c| c.intervals.clear()));
+        assert_ne!(with, crate::report::curves_png_bytes("t", &bare).unwrap());
+        // An impossible count is refused, naming the file.
+        std::fs::write(
+            run.join("snapshots/iter-00005000/eval/summary.json"),
+            "{\"success_rate\": 0.4, \"episodes\": 10, \"successes\": 11}",
+        )
+        .unwrap();
+        let e = run_snapshots(&run).unwrap_err().to_string();
+        assert!(
+            e.contains("iter-00005000") && e.contains("more than"),
+            "{e}"
+        );
+        std::fs::write(
+            run.join("snapshots/iter-00005000/eval/summary.json"),
+            "{\"success_rate\": 0.4, \"episodes\": 200}",
+        )
+        .unwrap();
         // Bad input names the file.
         std::fs::write(
             run.join("snapshots/iter-00002500/eval/summary.json"),

@@ -643,6 +643,35 @@ impl FromStr for Level {
     }
 }
 
+/// Written as the gym id (`"BabyAI-GoToSeq-v0"`), the name MiniGrid and the checkpoint and data
+/// formats use; [`level_short`] writes the short name instead (experiment rows).
+impl serde::Serialize for Level {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.gym_id())
+    }
+}
+
+/// Read from the gym id or the short name; an unknown name is an error that says so (with the
+/// closest level, if one is close).
+impl<'de> serde::Deserialize<'de> for Level {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = <std::borrow::Cow<'de, str> as serde::Deserialize>::deserialize(d)?;
+        Level::from_name(&name).map_err(serde::de::Error::custom)
+    }
+}
+
+/// `#[serde(with = "level_short")]`: a [`Level`] written as its short name (`"GoToSeq"`) and read
+/// from either name.
+pub mod level_short {
+    use super::Level;
+    pub fn serialize<S: serde::Serializer>(l: &Level, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(l.short_name())
+    }
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Level, D::Error> {
+        serde::Deserialize::deserialize(d)
+    }
+}
+
 /// A level name that is neither a gym id nor a short name of any [`Level`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct UnknownLevel {
@@ -1367,6 +1396,41 @@ mod tests {
     use sha2::{Digest, Sha256};
     use std::io::{BufRead, BufReader, Read};
     use std::path::Path;
+
+    /// Issue 11 item 3: a level is a serde value: written as the gym id (or the short name with
+    /// `level_short`), read from either, an unknown name refused with the closest level.
+    #[test]
+    fn level_is_a_serde_enum_item3() {
+        assert_eq!(
+            serde_json::to_string(&Level::BossLevel).unwrap(),
+            "\"BabyAI-BossLevel-v0\""
+        );
+        for name in ["\"BabyAI-GoToSeq-v0\"", "\"GoToSeq\""] {
+            assert_eq!(serde_json::from_str::<Level>(name).unwrap(), Level::GoToSeq);
+        }
+        let e = serde_json::from_str::<Level>("\"GoToSek\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("unknown BabyAI level 'GoToSek'") && e.contains("GoToSeq"),
+            "{e}"
+        );
+        #[derive(serde::Serialize, serde::Deserialize, PartialEq, Debug)]
+        struct Row {
+            #[serde(with = "level_short")]
+            level: Level,
+        }
+        let r = Row {
+            level: Level::SynthSeq,
+        };
+        let text = serde_json::to_string(&r).unwrap();
+        assert_eq!(text, "{\"level\":\"SynthSeq\"}");
+        assert_eq!(serde_json::from_str::<Row>(&text).unwrap(), r);
+        assert_eq!(
+            serde_json::from_str::<Row>("{\"level\":\"BabyAI-SynthSeq-v0\"}").unwrap(),
+            r
+        );
+    }
 
     fn sha_hex(bytes: &[u8]) -> String {
         Sha256::digest(bytes)
