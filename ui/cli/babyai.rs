@@ -38,8 +38,8 @@ pub enum BabyaiCmd {
     /// record (detailed by default).
     Snapshot {
         /// Level name (`GoToSeq` or `BabyAI-GoToSeq-v0`; see `lcsd babyai levels`).
-        #[arg(long)]
-        level: String,
+        #[arg(long, value_parser = super::level_arg)]
+        level: Level,
         /// Level seed (as `env.reset(seed=...)`).
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -70,7 +70,7 @@ pub fn run(cmd: BabyaiCmd) -> Result<ExitCode> {
             count,
             compact,
             out,
-        } => snapshot(&level, seed, count, compact, out),
+        } => snapshot(level, seed, count, compact, out),
         BabyaiCmd::Levels => {
             println!(
                 "{:<32} {:<20} {:>6} {:>10}",
@@ -92,13 +92,12 @@ pub fn run(cmd: BabyaiCmd) -> Result<ExitCode> {
 }
 
 fn snapshot(
-    level: &str,
+    level: Level,
     seed: u64,
     count: u64,
     compact: bool,
     out: Option<PathBuf>,
 ) -> Result<ExitCode> {
-    let level = Level::from_name(level)?;
     let out = out.unwrap_or_else(|| {
         PathBuf::from(format!(
             "{}-{seed}{}.jsonl",

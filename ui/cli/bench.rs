@@ -31,9 +31,10 @@ pub enum BenchCmd {
         #[arg(
             long,
             default_value = "GoToLocal,GoToSeq,SynthSeq,BossLevel",
-            value_delimiter = ','
+            value_delimiter = ',',
+            value_parser = super::level_arg
         )]
-        levels: Vec<String>,
+        levels: Vec<Level>,
         /// Seconds per timed run.
         #[arg(long, default_value_t = 1.0)]
         seconds: f64,
@@ -93,10 +94,6 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
             threads,
             json,
         } => {
-            let levels: Vec<Level> = levels
-                .iter()
-                .map(|l| Level::from_name(l))
-                .collect::<Result<_, _>>()?;
             let all = std::thread::available_parallelism().map_or(1, |n| n.get());
             let threads = if threads.is_empty() {
                 if all > 1 {

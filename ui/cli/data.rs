@@ -11,8 +11,8 @@ use std::process::ExitCode;
 #[derive(Args)]
 pub struct GenArgs {
     /// Level name (`GoToSeq` or `BabyAI-GoToSeq-v0`; see `lcsd babyai levels`).
-    #[arg(long)]
-    pub level: String,
+    #[arg(long, value_parser = super::level_arg)]
+    pub level: Level,
     /// Number of level seeds to run: seeds SEED .. SEED+EPISODES.
     #[arg(long, default_value_t = 1000, value_parser = lcsd::limits::parse_episodes)]
     pub episodes: u64,
@@ -46,7 +46,7 @@ pub enum DataCmd {
 }
 
 pub fn gen(a: GenArgs) -> Result<ExitCode> {
-    let level = Level::from_name(&a.level)?;
+    let level = a.level;
     if a.out.join(lcsd::data::MANIFEST_FILE).exists() && !a.overwrite {
         anyhow::bail!(
             "{} already holds a dataset; pass --overwrite to replace it",

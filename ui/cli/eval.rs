@@ -35,8 +35,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Level (short name or gym id); default: the level of the checkpoint's training data.
-    #[arg(long)]
-    pub level: Option<String>,
+    #[arg(long, value_parser = super::level_arg)]
+    pub level: Option<Level>,
     /// Number of episodes (per sampler).
     #[arg(long, default_value_t = 100, value_parser = lcsd::limits::parse_episodes_usize)]
     pub episodes: usize,
@@ -171,11 +171,7 @@ fn print_map(map: &SkillWordMap, mi: f64, stop: &[String]) {
 }
 
 pub fn eval(a: EvalArgs) -> Result<ExitCode> {
-    let level = a
-        .level
-        .as_deref()
-        .map(|l| Level::from_name(l).map_err(|e| anyhow::anyhow!("--level: {e}")))
-        .transpose()?;
+    let level = a.level;
     let rephrase = a.rephrase.as_deref().map(Rephrase::load).transpose()?;
     let ck = Checkpoint::open(&a.checkpoint)?;
     let samplers = a

@@ -11,3 +11,11 @@ pub mod gui;
 pub mod report;
 pub mod serve;
 pub mod train;
+
+use lcsd::env::babyai::Level;
+
+/// `value_parser` of a `--level` argument: the short name or the gym id, parsed once at the edge
+/// (an unknown name is a usage error, with the closest level).
+pub fn level_arg(s: &str) -> Result<Level, String> {
+    Level::from_name(s).map_err(|e| e.to_string())
+}
