@@ -3,6 +3,10 @@
 //! The library holds everything that is not a front end: the BabyAI environment (`env`), datasets
 //! (`data`), and (in later modules) the model, trainer, evaluator and the explorer's session core.
 
+// On wasm32-unknown-unknown (the web explorer) std's `File` is a stub without `Drop`, so the
+// explicit `drop(file)` that closes a file before a rename elsewhere reads as a no-op there.
+#![cfg_attr(target_arch = "wasm32", allow(clippy::drop_non_drop))]
+
 pub mod bench;
 pub mod checkpoint;
 pub mod data;

@@ -20,7 +20,9 @@
 //! [`crate::model::ModelConfig::memory_estimate`]; they are checked against [`MAX_PARAMS`] and
 //! [`MAX_TRAIN_MEMORY_BYTES`].
 
-use std::io::{self, BufRead, Read};
+#[cfg(not(target_arch = "wasm32"))]
+use std::io::Read;
+use std::io::{self, BufRead};
 use std::path::Path;
 
 /// Largest width of any one layer or feature vector of the model (`state_dim`, `text_dim`,
@@ -237,7 +239,7 @@ fn too_large(limit: u64, constant: &str) -> io::Error {
 
 /// Reads the file at `path` whole, refusing one of more than `limit` bytes. A regular file is
 /// refused from its size before anything is read; anything else (a pipe, `/dev/zero`) is read
-/// through [`Read::take`] and refused after `limit + 1` bytes, so nothing reads without end.
+/// through [`std::io::Read::take`] and refused after `limit + 1` bytes, so nothing reads without end.
 /// `constant` names the limit in the message: a constant of this module (`MAX_JSON_FILE_BYTES`),
 /// or words saying where the limit comes from.
 pub fn read_bounded(path: &Path, limit: u64, constant: &str) -> io::Result<Vec<u8>> {

@@ -115,7 +115,7 @@ fn every_command_works_on_a_real_checkpoint() {
     let d = ok(&mut s, "recon");
     assert_eq!(d["target"], "go to the red ball");
     assert!(d["mse"].as_f64().unwrap() >= 0.0);
-    assert_eq!(d["nearest"].as_array().unwrap().len(), 5);
+    assert_eq!(d["ranking"]["nearest"].as_array().unwrap().len(), 5);
     assert!(d["cosine"].as_f64().unwrap().abs() <= 1.0);
     let d = ok(&mut s, "map");
     assert!(d["words"].as_array().unwrap().iter().any(|w| w == "ball"));
@@ -899,5 +899,175 @@ fn a_script_asks_where_the_dataset_uses_a_code_item3() {
     assert!(
         msg.contains("code 999 does not exist") && msg.contains(&format!("{} codes", counts.len())),
         "{msg}"
+    );
+}
+
+/// `embedding` on the bundled sample checkpoint and dataset: a seeded sample projected with
+/// PCA, its figures in the lines and the JSON, the projection in the view, the same sample
+/// again for the same count, and `export embedding` writing the PNG; the errors name what is
+/// missing.
+#[test]
+fn embedding_projects_a_seeded_sample_and_exports_it_item12emb() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut s = Session::new();
+    fails(&mut s, "embedding", "embedding needs a checkpoint");
+    ok(
+        &mut s,
+        &format!(
+            "load checkpoint {}",
+            q(&root.join("sample_data/ckpt-gotoseq"))
+        ),
+    );
+    fails(&mut s, "embedding", "embedding needs a dataset");
+    ok(&mut s, &format!("load data {}", q(&sample_data())));
+    let d = ok(&mut s, "embedding 300");
+    assert_eq!(d["points"], 300);
+    assert_eq!(d["codes"], 20);
+    let used = d["used"].as_u64().unwrap();
+    let dead = d["dead"].as_array().unwrap().len() as u64;
+    assert_eq!(used + dead, 20);
+    assert!(used >= 2, "{d}");
+    let ex: Vec<f64> = d["explained"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(
+        ex[0] >= ex[1] && ex[1] > 0.0 && ex[0] + ex[1] <= 1.0 + 1e-9,
+        "{ex:?}"
+    );
+    let v = s.view();
+    let e = &v.embedding.as_ref().expect("the view holds it").embedding;
+    assert_eq!(e.points.len(), 300);
+    assert_eq!(e.codes.iter().filter(|c| c.dead).count() as u64, dead);
+    // Every sampled point's code is one the dataset uses.
+    assert!(e.points.iter().all(|p| !e.codes[p.code as usize].dead));
+    let first = e.clone();
+    assert_eq!(ok(&mut s, "embedding 300"), d, "seeded: the same sample");
+    assert_eq!(*s.embedding_report().unwrap().embedding, *first);
+    assert_ne!(
+        s.apply_line("embedding 50").data["points"],
+        d["points"],
+        "the count is the sample's size"
+    );
+    let text = s.apply_line("embedding 300").text();
+    assert!(
+        text.contains("PC1") && text.contains("codes used"),
+        "{text}"
+    );
+
+    let tmp = tempfile::tempdir().unwrap();
+    let png = tmp.path().join("emb.png");
+    let x = ok(&mut s, &format!("export embedding {}", q(&png)));
+    assert_eq!(x["points"], 300);
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    fails(
+        &mut s,
+        &format!("export embedding {}", q(&tmp.path().join("emb.txt"))),
+        "must end in .png",
+    );
+    fails(&mut s, "embedding 0", "between 1 and");
+    // A new checkpoint forgets the projection.
+    ok(
+        &mut s,
+        &format!(
+            "load checkpoint {}",
+            q(&root.join("sample_data/ckpt-gotoseq"))
+        ),
+    );
+    assert!(s.view().embedding.is_none());
+}
+
+/// `compare PATH`: the loaded LCSD checkpoint beside a Diffusion-LISA one on the loaded data, in
+/// two columns (codes used, perplexity, marking words, retrieval for the one with a decoder),
+/// `export compare` writing the PNG, and clear errors for what cannot be compared: a missing
+/// folder, a checkpoint of another level, one of another observation space, and an export
+/// before any comparison.
+#[test]
+fn compare_puts_two_checkpoints_side_by_side_item12cmp() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = loaded();
+    fails(
+        &mut s,
+        &format!("export compare {}", q(&tmp.path().join("c.png"))),
+        "`compare PATH` first",
+    );
+    let d = ok(&mut s, &format!("compare {}", q(lisa_ckpt())));
+    let cols = d["columns"].as_array().unwrap();
+    assert_eq!(cols.len(), 2);
+    assert_eq!(cols[0]["method"], "lcsd");
+    assert_eq!(cols[1]["method"], "diffusion-lisa");
+    for c in cols {
+        let counts = c["counts"].as_array().unwrap();
+        let used = counts.iter().filter(|n| n.as_u64().unwrap() > 0).count();
+        assert_eq!(c["codes_used"].as_u64().unwrap() as usize, used);
+        let total: u64 = counts.iter().map(|n| n.as_u64().unwrap()).sum();
+        assert_eq!(total, d["steps"].as_u64().unwrap(), "every step is counted");
+        assert_eq!(c["codes"].as_array().unwrap().len(), used);
+        let p = c["perplexity"].as_f64().unwrap();
+        assert!(p >= 1.0 && p <= used as f64 + 1e-9, "{p}");
+    }
+    assert!(
+        cols[0]["retrieval"]["top1"].is_number(),
+        "LCSD has a decoder"
+    );
+    assert!(cols[1]["retrieval"].is_null(), "Diffusion-LISA has none");
+    let text = s.apply_line(&format!("compare {}", q(lisa_ckpt()))).text();
+    assert!(
+        text.contains("A: lcsd") && text.contains("B: diffusion-lisa"),
+        "{text}"
+    );
+    assert!(
+        text.contains("retrieval: no skill decoder") && text.contains("chance"),
+        "{text}"
+    );
+    assert_eq!(s.view().compare.as_ref().unwrap().columns.len(), 2);
+    let png = tmp.path().join("c.png");
+    ok(&mut s, &format!("export compare {}", q(&png)));
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+
+    // What cannot be compared is refused, naming the file or the difference; the last
+    // comparison stays.
+    let missing = tmp.path().join("nowhere");
+    let o = s.apply_line(&format!("compare {}", q(&missing)));
+    assert!(!o.is_ok());
+    assert!(o.text().contains("nowhere"), "{}", o.text());
+    let boss = tmp.path().join("boss");
+    copy_dir(lisa_ckpt(), &boss);
+    let mut m: Value =
+        serde_json::from_str(&std::fs::read_to_string(boss.join("checkpoint.json")).unwrap())
+            .unwrap();
+    m["data"]["level"] = "BabyAI-BossLevel-v0".into();
+    std::fs::write(boss.join("checkpoint.json"), m.to_string()).unwrap();
+    let o = s.apply_line(&format!("compare {}", q(&boss)));
+    assert!(
+        o.text().contains("cannot compare") && o.text().contains("BossLevel"),
+        "{}",
+        o.text()
+    );
+    let lorel = tmp.path().join("lorel");
+    copy_dir(lisa_ckpt(), &lorel);
+    let mut cfg = ModelConfig::lorel(Method::DiffusionLisa);
+    cfg.text_dim = 384;
+    Model::init(&cfg, 0)
+        .unwrap()
+        .save(lorel.join("model.safetensors"))
+        .unwrap();
+    rehash_weights(&lorel);
+    fails(
+        &mut s,
+        &format!("compare {}", q(&lorel)),
+        "continuous state",
+    );
+    assert_eq!(s.view().compare.as_ref().unwrap().columns.len(), 2);
+    // Without data there is nothing to measure both on.
+    let mut bare = Session::new();
+    ok(&mut bare, &format!("load checkpoint {}", q(lcsd_ckpt())));
+    fails(
+        &mut bare,
+        &format!("compare {}", q(lisa_ckpt())),
+        "compare needs a dataset",
     );
 }

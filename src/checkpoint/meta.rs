@@ -122,6 +122,16 @@ impl CheckpointMeta {
         if let Some(m) = value.pointer_mut("/config/model") {
             crate::model::ModelConfig::upgrade_stored(m);
         }
+        // A `lisa` checkpoint from before the DT presets: its top-level name follows the
+        // upgraded configuration's (`diffusion-lisa`).
+        let upgraded = value
+            .pointer("/config/model/method")
+            .and_then(|m| serde_json::from_value::<crate::model::Method>(m.clone()).ok());
+        if let (Some(m), Some(top)) = (upgraded, value.get_mut("method")) {
+            if m.old_name().is_some() && top.as_str() == m.old_name() {
+                *top = serde_json::json!(m.name());
+            }
+        }
         let meta: CheckpointMeta = serde_json::from_value(value).map_err(bad)?;
         if meta.format != RUN_FORMAT || meta.version != RUN_VERSION {
             return Err(CheckpointError::invalid(

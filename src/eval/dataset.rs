@@ -227,19 +227,30 @@ pub fn dataset_report(
 ) -> Result<DatasetReport> {
     let ck = Checkpoint::open(checkpoint)?;
     let ds = Dataset::open(data)?;
+    dataset_report_of(&ck, &ds, data, stop)
+}
+
+/// [`dataset_report`] of a checkpoint and a dataset already open (`data` is the dataset's path
+/// as the report names it).
+pub fn dataset_report_of(
+    ck: &Checkpoint,
+    ds: &Dataset,
+    data: &Path,
+    stop: Option<StopWords>,
+) -> Result<DatasetReport> {
     let policy = &ck.policy;
     let stop = stop.unwrap_or_else(|| StopWords::for_level(ds.level()));
-    check_dataset(policy, &ck.cache, &ds)?;
+    check_dataset(policy, &ck.cache, ds)?;
     let mut not_applicable = Vec::new();
     let (mut codebook, mut mi, mut map, mut retr) = (None, None, None, None);
-    match dataset_skills(policy, &ds, &ck.cache) {
+    match dataset_skills(policy, ds, &ck.cache) {
         Ok(skills) => {
-            let (cs, m) = skill_stats_of(&ds, &skills, policy.cfg.num_codes, &stop);
+            let (cs, m) = skill_stats_of(ds, &skills, policy.cfg.num_codes, &stop);
             mi = Some(m.mutual_information_bits());
             codebook = Some(cs);
             map = Some(m);
             if policy.cfg.method.uses_decoder() {
-                retr = Some(retrieval_of(policy, &ck.cache, &ds, &skills)?);
+                retr = Some(retrieval_of(policy, &ck.cache, ds, &skills)?);
             } else {
                 not_applicable.push(format!(
                     "{} has no skill decoder: no language reconstruction",

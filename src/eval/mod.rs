@@ -32,7 +32,8 @@ pub mod stats;
 pub mod step;
 
 pub use dataset::{
-    dataset_report, dataset_skill_stats, dataset_skills, language_report, DatasetReport,
+    dataset_report, dataset_report_of, dataset_skill_stats, dataset_skills, language_report,
+    DatasetReport,
 };
 pub use embedding::{encoder_sample, EncodedStep, EncoderSample};
 pub use error::EvalError;

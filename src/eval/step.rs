@@ -90,7 +90,7 @@ pub fn step_batch(
         images.push(a.env.obs());
         dirs.push(a.env.world.agent_dir);
         text.extend_from_slice(a.text);
-        trackers.push(*a.tracker);
+        trackers.push(a.tracker.clone());
     }
     let obs = features
         .minigrid_vec(&images, &dirs)
@@ -102,7 +102,7 @@ pub fn step_batch(
     })?;
     let mut steps = Vec::with_capacity(batch.len());
     for (row, a) in batch.iter_mut().enumerate() {
-        *a.tracker = trackers[row];
+        *a.tracker = std::mem::take(&mut trackers[row]);
         let chosen = discrete[row];
         let action = u8::try_from(chosen)
             .ok()

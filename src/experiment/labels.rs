@@ -3,20 +3,23 @@
 
 use super::common::RANDOM;
 
-/// The paper's success rate (SPEC.md §5, Table 1) of a level and method, as printed. Only LCSD
-/// and Lang+Diffusion have numbers comparable to ours: LISA and Lang+DT are Decision-Transformer
-/// methods, and the paper's "diffusion encoder" / Diffusion-LISA ablation has no BabyAI success
-/// numbers.
+/// The paper's success rate (SPEC.md §5, Table 1) of a level and method, as printed: LCSD,
+/// Lang+Diffusion and the Decision-Transformer methods Lang+DT and LISA (`lang-dt`, `lisa`). The
+/// paper has no BabyAI numbers for LISA+init, LCSD+DT or its "diffusion encoder" /
+/// Diffusion-LISA ablation.
 pub fn paper_success(level: &str, method: &str) -> Option<&'static str> {
-    let row: [&str; 2] = match level {
-        "GoToSeq" => ["67.8 ± 8.2", "65.2"],
-        "SynthSeq" => ["57.6 ± 2.2", "55.1"],
-        "BossLevel" => ["60.5 ± 7.4", "55.0"],
+    // LCSD, Lang+Diffusion, Lang+DT, LISA.
+    let row: [&str; 4] = match level {
+        "GoToSeq" => ["67.8 ± 8.2", "65.2", "62.1", "65.4"],
+        "SynthSeq" => ["57.6 ± 2.2", "55.1", "52.1", "53.3"],
+        "BossLevel" => ["60.5 ± 7.4", "55.0", "60.1", "58.0"],
         _ => return None,
     };
     match method {
         "lcsd" => Some(row[0]),
         "lang-diffusion" => Some(row[1]),
+        "lang-dt" => Some(row[2]),
+        "lisa" => Some(row[3]),
         _ => None,
     }
 }
@@ -26,10 +29,14 @@ pub fn method_label(method: &str) -> &str {
     match method {
         "lcsd" => "LCSD",
         "lang-diffusion" => "Lang+Diffusion",
-        "diffusion-lisa" | "lisa" => "Diffusion-LISA",
-        "diffusion-lisa-init" | "lisa-init" => "Diffusion-LISA+init",
+        "diffusion-lisa" => "Diffusion-LISA",
+        "diffusion-lisa-init" => "Diffusion-LISA+init",
         "lcsd-no-reinit" => "LCSD w/o reinit",
         "lcsd-no-decoder" => "LCSD w/o decoder",
+        "lang-dt" => "Lang+DT",
+        "lisa" => "LISA",
+        "lisa-init" => "LISA+init",
+        "lcsd-dt" => "LCSD+DT",
         RANDOM => "uniformly random actions (floor)",
         m => m,
     }

@@ -367,6 +367,11 @@ impl Plan {
             }
             if let Some(m) = t.get_mut("model").and_then(|m| m.as_object_mut()) {
                 m.insert("method".into(), serde_json::Value::Null);
+                // The DT sizes came after the first protocols: at LISA's defaults they are left
+                // out, so that the hashes (and rows) of protocols written before them stand.
+                if self.base.model.dt.is_default() {
+                    m.remove("dt");
+                }
             }
         }
         let steps = self.base.model.diffusion_steps;

@@ -136,9 +136,12 @@ fn protocol_resolves_into_cells() {
     assert_eq!((tc.model.method, tc.seed), (Method::LangDiffusion, 2));
     assert_eq!(p.cells[0].key(), "GoToSeq:lcsd:0",);
     assert!(p.cells.iter().any(|c| c.key() == "BossLevel:random:0"));
-    // Old method names are aliases.
+    // `lisa` is LISA as published (a Decision-Transformer policy), no longer an old name of
+    // diffusion-lisa.
     let q = plan(&PROTO.replace("\"lcsd-no-decoder\"", "\"lisa\""));
-    assert_eq!(q.planned_seeds(l("BossLevel"), "diffusion-lisa"), 3);
+    assert_eq!(q.planned_seeds(l("BossLevel"), "lisa"), 3);
+    assert_eq!(q.planned_seeds(l("BossLevel"), "diffusion-lisa"), 0);
+    assert_eq!(q.train_config(Method::Lisa, 0).model.method, Method::Lisa);
 }
 
 #[test]
@@ -221,6 +224,19 @@ fn train_file_is_relative_to_the_protocol() {
 
 #[test]
 fn hash_is_stable_and_tracks_what_matters() {
+    // The committed protocol keeps the hash its rows were run under (a new configuration field
+    // at its default, such as the DT sizes, must not orphan them).
+    let committed = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/experiment/protocol.toml");
+    let text = std::fs::read_to_string(committed).unwrap();
+    let real = Protocol::from_toml(&text)
+        .unwrap()
+        .resolve(Path::new("."), committed)
+        .unwrap();
+    assert!(
+        real.hash(l("BossLevel")).starts_with("666912a36dbb"),
+        "{}",
+        real.hash(l("BossLevel"))
+    );
     let a = plan(PROTO);
     let h = a.hash(l("GoToSeq"));
     assert_eq!(h.len(), 64);
@@ -266,6 +282,7 @@ fn hash_is_stable_and_tracks_what_matters() {
             "samplers = [\"ddpm\"]",
         ),
         PROTO.replace("random_floor = true", "random_floor = true\neval_seed = 1"),
+        format!("{PROTO}[train.model.dt]\ncontext = 8\n"),
     ];
     for t in &differ {
         assert_ne!(plan(t).hash(l("GoToSeq")), h, "{t}");
@@ -430,6 +447,12 @@ fn table_from_rows() {
     // No Diffusion-LISA row is set against LISA's numbers.
     assert_eq!(paper_success("SynthSeq", "diffusion-lisa"), None);
     assert_eq!(paper_success("SynthSeq", "lang-diffusion"), Some("55.1"));
+    // The Decision-Transformer methods meet the paper's Lang+DT and LISA columns.
+    assert_eq!(paper_success("BossLevel", "lang-dt"), Some("60.1"));
+    assert_eq!(paper_success("GoToSeq", "lisa"), Some("65.4"));
+    assert_eq!(paper_success("GoToSeq", "lisa-init"), None);
+    assert_eq!(method_label("lisa"), "LISA");
+    assert_eq!(method_label("diffusion-lisa"), "Diffusion-LISA");
     // Complete.
     let mut full = Vec::new();
     for c in &p.cells {

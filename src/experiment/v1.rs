@@ -63,7 +63,13 @@ pub fn table(cfg: &ExperimentConfig, results: &[RunResult]) -> String {
     }
     s.push('\n');
     for m in &cfg.methods {
-        let _ = write!(s, "| {} |", method_label(m));
+        // The first session's `lisa` / `lisa-init` were today's diffusion-lisa presets.
+        let today = match m.as_str() {
+            "lisa" => "diffusion-lisa",
+            "lisa-init" => "diffusion-lisa-init",
+            other => other,
+        };
+        let _ = write!(s, "| {} |", method_label(today));
         for l in &cfg.levels {
             let v: Vec<f64> = results
                 .iter()
@@ -75,7 +81,7 @@ pub fn table(cfg: &ExperimentConfig, results: &[RunResult]) -> String {
             } else {
                 format!("{} (n={})", fmt_ms(&v, 1), v.len())
             };
-            let _ = write!(s, " {ours} | {} |", paper_success(l, m).unwrap_or("-"));
+            let _ = write!(s, " {ours} | {} |", paper_success(l, today).unwrap_or("-"));
         }
         s.push('\n');
     }

@@ -25,6 +25,7 @@ impl Key {
     /// How help and hints write the key.
     pub fn label(self) -> String {
         match self {
+            Key::Char(' ') => "Space".into(),
             Key::Char(c) => c.to_string(),
             Key::Ctrl(c) => format!("Ctrl+{}", c.to_ascii_uppercase()),
             Key::Left => "←".into(),
@@ -51,6 +52,8 @@ pub enum Action {
     Cancel,
     /// Shows the help.
     Help,
+    /// Plays the shown frames (one `frame +1` at a time, stopping at the last), or pauses.
+    PlayPause,
     /// Scrolls the log back (towards older lines).
     ScrollBack,
     /// Scrolls the log forward (towards the newest line).
@@ -190,10 +193,25 @@ pub const BINDINGS: &[Binding] = &[
         .hint("frame"),
     bind(Key::Char('l'), Line("frame +1"), "next frame", Tui),
     bind(Key::End, Line("frame last"), "latest frame", Both).button(">|", Row::Frames),
+    bind(Key::Char(' '), PlayPause, "play / pause the frames", Both),
     bind(Key::Char('c'), Line("codebook"), "code usage", Tui).hint("codebook"),
     bind(Key::Char('k'), Line("skills"), "skill timeline", Tui),
     bind(Key::Char('d'), Line("recon"), "decode the skills", Tui).hint("recon"),
     bind(Key::Char('m'), Line("map"), "skill-word map", Tui).hint("map"),
+    bind(
+        Key::Char('e'),
+        Line("embedding"),
+        "embedding view: codes and encoder outputs (PCA)",
+        Both,
+    )
+    .button("Embedding", Row::Commands)
+    .hint("embedding"),
+    bind(
+        Key::Char('v'),
+        Edit("compare "),
+        "compare with a second checkpoint (PATH)",
+        Both,
+    ),
     bind(Key::Char('i'), Edit("instr "), "type an instruction", Tui).hint("instr"),
     bind(Key::Char(':'), Edit(""), "type a command", Tui).hint("command"),
     bind(Key::Char('/'), Edit(""), "type a command", Tui),
@@ -310,12 +328,40 @@ mod tests {
                 "Run",
                 "Reset",
                 "Prev episode",
-                "Next episode"
+                "Next episode",
+                "Embedding"
             ]
         );
         for b in BINDINGS.iter().filter(|b| b.button.is_some()) {
             assert!(b.applies.to(Front::Gui), "{:?}", b.key);
             assert!(!b.action.command().is_empty(), "{:?}", b.key);
         }
+    }
+
+    #[test]
+    fn embedding_compare_and_play_keys_are_in_both_front_ends_item12emb() {
+        for front in [Front::Tui, Front::Gui] {
+            assert_eq!(
+                lookup(front, Key::Char('e')).map(|b| b.action),
+                Some(Action::Line("embedding")),
+                "{front:?}"
+            );
+            assert_eq!(
+                lookup(front, Key::Char('v')).map(|b| b.action),
+                Some(Action::Edit("compare ")),
+                "{front:?}"
+            );
+            let play = lookup(front, Key::Char(' ')).expect("Space plays");
+            assert_eq!(play.action, Action::PlayPause);
+            let h = help(front);
+            assert!(
+                h.iter()
+                    .any(|l| l.keys == ["Space"] && l.help == "play / pause the frames"),
+                "{h:?}"
+            );
+        }
+        assert!(buttons(Row::Commands)
+            .any(|(b, k)| b.label == "Embedding" && k.action == Action::Line("embedding")));
+        assert!(hints().contains(&("e".into(), "embedding")));
     }
 }

@@ -1,16 +1,33 @@
 //! The types of one inference step: the per-environment skill state a rollout carries
-//! ([`SkillTracker`]) and the actions and skills a step returns ([`Act`]). Shared by the candle
+//! ([`SkillTracker`], with a Decision Transformer's context window) and the actions and skills a step returns ([`Act`]). Shared by the candle
 //! [`Policy`](super::Policy) and the fused kernels ([`fused`](super::fused)).
 
 use super::codebook::SkillId;
 
-/// Per-environment skill state during a rollout: the step count and the skill in force.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// Per-environment skill state during a rollout: the step count, the skill in force and, for
+/// the Decision-Transformer policies, the context window.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct SkillTracker {
     /// Steps taken in the episode.
     pub step: usize,
     /// The skill chosen most recently.
     pub skill: Option<SkillId>,
+    /// DT policies: the episode's last K − 1 steps, oldest first (the next step's own state
+    /// makes the K-th); empty for the diffusion policy.
+    pub context: Vec<ContextStep>,
+}
+
+/// One step of a Decision Transformer's context window.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ContextStep {
+    /// Observation features (S).
+    pub obs: Vec<f32>,
+    /// The condition the step had (z_q, or the scaled text embedding).
+    pub cond: Vec<f32>,
+    /// The action taken.
+    pub action: u32,
+    /// Its position in the episode.
+    pub t: usize,
 }
 
 impl SkillTracker {

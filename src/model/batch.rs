@@ -308,6 +308,78 @@ impl Batch {
     }
 }
 
+/// The Decision Transformer's view of a batch ([`Batch::dt_windows`]): each trajectory cut
+/// into windows of at most K steps from its start (LISA's K-step chunks), every window
+/// right-padded to the same width. All vectors are window-major, `windows · width` entries.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DtWindows {
+    pub windows: usize,
+    /// min(K, the longest trajectory): a context longer than every episode costs nothing.
+    pub width: usize,
+    /// The batch step at each slot; padding points one past the last step (`B`).
+    pub index: Vec<u32>,
+    /// 1 for a step, 0 for padding.
+    pub weight: Vec<f32>,
+    /// Episode positions (0 for padding).
+    pub timesteps: Vec<u32>,
+    /// The action taken (its index; 0 for padding).
+    pub targets: Vec<u32>,
+    /// One-hot actions in {0, 1}, `windows · width · A` (zeros for padding).
+    pub actions: Vec<f32>,
+}
+
+impl Batch {
+    /// The batch cut into windows of at most `k` steps (see [`DtWindows`]); discrete actions
+    /// (one-hot rows, the taken action the largest entry).
+    pub fn dt_windows(&self, k: usize) -> DtWindows {
+        let k = k.max(1);
+        let a = self.action_dim;
+        let longest = self
+            .offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(1);
+        let width = k.min(longest);
+        let mut out = DtWindows {
+            windows: 0,
+            width,
+            index: Vec::new(),
+            weight: Vec::new(),
+            timesteps: Vec::new(),
+            targets: Vec::new(),
+            actions: Vec::new(),
+        };
+        for w in self.offsets.windows(2) {
+            for start in (w[0]..w[1]).step_by(width) {
+                out.windows += 1;
+                for slot in 0..width {
+                    let i = start + slot;
+                    let mut onehot = vec![0f32; a];
+                    if i < w[1] {
+                        let row = &self.actions_host[i * a..(i + 1) * a];
+                        let best = (0..a)
+                            .max_by(|&x, &y| row[x].total_cmp(&row[y]).then(y.cmp(&x)))
+                            .unwrap_or(0);
+                        onehot[best] = 1.0;
+                        out.index.push(i as u32);
+                        out.weight.push(1.0);
+                        out.timesteps.push(self.episode_steps[i] as u32);
+                        out.targets.push(best as u32);
+                    } else {
+                        out.index.push(self.len() as u32);
+                        out.weight.push(0.0);
+                        out.timesteps.push(0);
+                        out.targets.push(0);
+                    }
+                    out.actions.extend(onehot);
+                }
+            }
+        }
+        out
+    }
+}
+
 /// The random part of one training step: a timestep and a noise vector per step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NoiseDraw {

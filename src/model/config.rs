@@ -5,6 +5,7 @@
 
 use super::codebook::{CodebookUpdate, ReinitConfig, ReinitMode};
 use super::diffusion::{ActionSpec, BetaSchedule, Denoiser, SamplerSpec};
+use super::dt::DtConfig;
 use super::error::{ModelError, Result};
 use super::method::Method;
 use super::obs::ObsSpec;
@@ -116,6 +117,9 @@ pub struct ModelConfig {
     pub w_codebook: f64,
     /// Optimizer (per-group learning rates).
     pub optim: OptimConfig,
+    /// The Decision-Transformer policy's sizes (`lang-dt`, `lisa`, `lisa-init`, `lcsd-dt`; LISA's
+    /// configuration: K 10, width 128, 1 layer, 4 heads, dropout 0.1). Unused by the others.
+    pub dt: DtConfig,
 }
 
 impl Default for ModelConfig {
@@ -154,17 +158,35 @@ impl Default for ModelConfig {
             mi_relative_temperature: 0.1,
             w_codebook: 1.0,
             optim: OptimConfig::default(),
+            dt: DtConfig::default(),
         }
     }
 }
 
 impl ModelConfig {
-    /// BabyAI defaults with `method`.
+    /// BabyAI defaults with `method`. The DT presets take LISA's optimizer (AdamW, learning
+    /// rate 1e-4, weight decay 1e-4); `lisa` and `lisa-init` also its VQ (EMA codebook, decay
+    /// 0.99; commitment weight 20 as its BabyAI level files; the loss `L_action + 20 L_commit`).
     pub fn babyai(method: Method) -> Self {
-        ModelConfig {
+        let mut cfg = ModelConfig {
             method,
             ..Default::default()
+        };
+        if method.uses_dt() {
+            cfg.optim.lr_policy = 1e-4;
+            cfg.optim.lr_skill = 1e-4;
+            cfg.optim.weight_decay = 1e-4;
         }
+        if matches!(method, Method::Lisa | Method::LisaInit) {
+            cfg.codebook_update = CodebookUpdate::Ema {
+                decay: 0.99,
+                epsilon: 1e-5,
+            };
+            cfg.w_commit = 20.0;
+            cfg.alpha = 1.0;
+            cfg.gamma = 1.0;
+        }
+        cfg
     }
 
     /// LORel (SPEC.md §3): M = 30, K = 4, T = 100; continuous 5-d actions whose range the trainer
@@ -265,7 +287,11 @@ impl ModelConfig {
         let a = self;
         let b = other;
         let ema = |c: &ModelConfig| matches!(c.codebook_update, CodebookUpdate::Ema { .. });
-        let checks: [(&'static str, bool); 21] = [
+        let dt = |c: &ModelConfig| DtConfig {
+            dropout: 0.0,
+            ..c.dt.clone()
+        };
+        let checks: [(&'static str, bool); 22] = [
             ("method", a.method == b.method),
             ("obs", a.obs == b.obs),
             ("state_dim", a.state_dim == b.state_dim),
@@ -290,6 +316,7 @@ impl ModelConfig {
             ("skips", a.skips == b.skips),
             ("diffusion_steps", a.diffusion_steps == b.diffusion_steps),
             ("beta_schedule", a.beta_schedule == b.beta_schedule),
+            ("dt", !a.method.uses_dt() || dt(a) == dt(b)),
         ];
         checks.iter().find(|(_, same)| !same).map(|(f, _)| *f)
     }
@@ -297,10 +324,23 @@ impl ModelConfig {
     /// Fills in, in a configuration stored by an older version (a JSON object), the values that
     /// version trained with for the options it did not know: `recon_reduction = "mean"`,
     /// `text_input = "raw"`, `obs = minigrid151`, no `reinit.until_fraction`.
+    ///
+    /// Before the Decision-Transformer presets, `lisa` and `lisa-init` named the diffusion
+    /// presets now called `diffusion-lisa` and `diffusion-lisa-init`; those configurations have
+    /// no `dt` section (every configuration written since has one), so a stored `lisa` without
+    /// it is the diffusion model and is read as `diffusion-lisa`, never as the DT LISA.
     pub fn upgrade_stored(value: &mut serde_json::Value) {
         let Some(obj) = value.as_object_mut() else {
             return;
         };
+        if !obj.contains_key("dt") {
+            let renamed = Method::DIFFUSION.iter().find(|m| {
+                m.old_name().is_some() && obj.get("method").and_then(|v| v.as_str()) == m.old_name()
+            });
+            if let Some(m) = renamed {
+                obj.insert("method".into(), serde_json::json!(m.name()));
+            }
+        }
         for (key, old) in [
             ("recon_reduction", serde_json::json!("mean")),
             ("text_input", serde_json::json!("raw")),
@@ -349,6 +389,20 @@ impl ModelConfig {
         pos("time_dim", self.time_dim)?;
         pos("time_hidden", self.time_hidden)?;
         pos("diffusion_steps", self.diffusion_steps)?;
+        if self.method.uses_dt() {
+            if let Some((field, message)) = self.dt.invalid() {
+                return Err(ModelError::config(&format!("dt.{field}"), message));
+            }
+            if !matches!(self.action, ActionSpec::Discrete { .. }) {
+                return Err(ModelError::config(
+                    "action",
+                    format!(
+                        "{} predicts discrete actions with a cross-entropy; this action space is continuous (use a diffusion method)",
+                        self.method
+                    ),
+                ));
+            }
+        }
         self.check_limits()?;
         if !self.time_dim.is_multiple_of(2) {
             return Err(ModelError::config(
@@ -540,6 +594,17 @@ impl ModelConfig {
             limits::MAX_NUM_CODES,
             "MAX_NUM_CODES",
         )?;
+        if self.method.uses_dt() {
+            width("dt.hidden", self.dt.hidden)?;
+            width("dt.context", self.dt.context)?;
+            width("dt.max_timestep", self.dt.max_timestep)?;
+            count(
+                "dt.layers",
+                self.dt.layers,
+                limits::MAX_LAYERS,
+                "MAX_LAYERS",
+            )?;
+        }
         count(
             "diffusion_steps",
             self.diffusion_steps,
@@ -567,7 +632,7 @@ impl ModelConfig {
             let big = parts
                 .iter()
                 .max_by_key(|p| p.params)
-                .expect("the denoiser always exists");
+                .expect("a policy part always exists");
             return Err(ModelError::config(
                 big.key,
                 format!(
@@ -625,6 +690,14 @@ impl ModelConfig {
                 params: mlp(&with(self.recon_options * d, &self.decoder_hidden, l)) + pad as u64,
             });
         }
+        if self.method.uses_dt() {
+            out.push(ParamCount {
+                key: "dt.hidden",
+                part: "decision transformer",
+                params: self.dt.param_count(s, self.cond_dim(), a),
+            });
+            return out;
+        }
         out.push(ParamCount {
             key: "time_hidden",
             part: "timestep embedding",
@@ -672,7 +745,15 @@ impl ModelConfig {
         );
         let ctx = s + self.time_hidden as u64 + self.cond_dim() as u64;
         let sum = |w: &[usize]| w.iter().map(|&x| x as u64).sum::<u64>();
-        let mut layers = 2 * self.time_hidden as u64 + sum(&self.denoiser_widths) + a;
+        let mut layers = if self.method.uses_dt() {
+            // two tokens per step; per token and block: LayerNorms, q/k/v, projection, the
+            // 4H-wide MLP, the attention weights over the window; then embeddings and head
+            let (h, k) = (self.dt.hidden as u64, self.dt.context as u64);
+            let heads = self.dt.heads as u64;
+            2 * (self.dt.layers as u64 * (14 * h + 2 * heads * k) + 4 * h) + a
+        } else {
+            2 * self.time_hidden as u64 + sum(&self.denoiser_widths) + a
+        };
         if self.method.uses_skills() {
             layers += sum(&self.encoder_hidden) + self.skill_dim as u64;
         }

@@ -7,12 +7,15 @@
 //! `L_skill = w_rec ‖q_φ(U(z_q)) − E(l)‖² + w_commit ‖p_θ(s,l) − sg(z_q)‖²
 //! (+ w_codebook ‖sg(p_θ(s,l)) − z_q‖² unless the codebook is EMA-updated)` and
 //! `L_ddpm = ‖ε − ε_θ(√ᾱ_t a + √(1−ᾱ_t) ε, s, c, t)‖²`, the condition c being the quantised
-//! skill z_q (or the text embedding for `lang-diffusion`).
+//! skill z_q (or the text embedding for `lang-diffusion`). The Decision-Transformer presets
+//! replace `L_ddpm` by the action cross-entropy `L_action` of [`super::dt`]
+//! (`L = α L_skill + γ L_action`, in `dt_step.rs`), trained on the candle path.
 
 use super::batch::{Batch, NoiseDraw};
 use super::codebook::{Codebook, CodebookUpdate, ReinitEvent, ReinitMode};
 use super::config::{ModelConfig, ReconReduction};
 use super::diffusion::{Denoiser, NoiseSchedule, TimeEmbedding};
+use super::dt::DecisionTransformer;
 use super::error::{ModelError, Result};
 use super::fused::{FusedTrainer, ParamSnapshot};
 use super::linear::Linear;
@@ -27,16 +30,16 @@ use candle_core::{Device, Tensor, Var};
 use candle_nn::VarBuilder;
 
 /// What the skill half of a step computed ([`Model::loss_with`]'s first part).
-struct SkillForward {
+pub(super) struct SkillForward {
     /// The denoiser's condition per step: z_q (B, d), or the scaled text embedding (B, L).
-    cond: Tensor,
+    pub cond: Tensor,
     /// `α L_skill` with its graph (none without skills).
-    loss: Option<Tensor>,
+    pub loss: Option<Tensor>,
     /// The reconstruction, commitment and codebook terms (0 where absent).
-    recon: f32,
-    commit: f32,
-    codebook: f32,
-    stats: SkillStats,
+    pub recon: f32,
+    pub commit: f32,
+    pub codebook: f32,
+    pub stats: SkillStats,
 }
 
 fn mse(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
@@ -45,6 +48,18 @@ fn mse(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
 
 fn scalar(t: &Tensor) -> Result<f32> {
     Ok(t.to_scalar::<f32>()?)
+}
+
+/// The policy a model's skills (or instruction) condition.
+#[derive(Debug)]
+pub enum PolicyHead {
+    /// The diffusion policy: `policy.time` and `policy.denoiser`.
+    Diffusion {
+        time: TimeEmbedding,
+        denoiser: Denoiser,
+    },
+    /// The Decision Transformer: `policy.dt`.
+    Dt(DecisionTransformer),
 }
 
 /// The LCSD model (any preset): its parts, noise schedule and parameters.
@@ -57,10 +72,9 @@ pub struct Model {
     pub codebook: Option<Codebook>,
     /// `skill.decoder`.
     pub decoder: Option<SkillDecoder>,
-    /// `policy.time`.
-    pub time: TimeEmbedding,
-    /// `policy.denoiser`.
-    pub denoiser: Denoiser,
+    /// The diffusion policy or the Decision Transformer (`cfg.method` decides).
+    pub head: PolicyHead,
+    /// The diffusion policy's noise schedule (unused by the Decision Transformer).
     pub schedule: NoiseSchedule,
     params: Option<ParamStore>,
     /// The fused training step's threads and buffers, made on first use.
@@ -73,7 +87,8 @@ impl Model {
     /// Builds the parts `cfg.method` uses from `vb` (fresh variables, or tensors from a
     /// checkpoint). Paths: `skill.encoder.{i}`, `skill.codebook.embeddings`,
     /// `skill.decoder.mlp.{i}`, `skill.decoder.no_skill`, `policy.time.{0,1}`,
-    /// `policy.denoiser.blocks.{j}.{hidden,context}`, `policy.denoiser.out`.
+    /// `policy.denoiser.blocks.{j}.{hidden,context}`, `policy.denoiser.out`; for the DT presets
+    /// `policy.dt.*` (see [`super::dt`]) in place of the diffusion policy.
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
         let m = cfg.method;
@@ -111,23 +126,33 @@ impl Model {
             None
         };
         let pol = vb.pp("policy");
-        let time = TimeEmbedding::new(cfg.time_dim, cfg.time_hidden, pol.pp("time"))?;
-        let ctx = cfg.state_dim + cfg.time_hidden + cfg.cond_dim();
-        let denoiser = Denoiser::new(
-            cfg.action.dim(),
-            ctx,
-            &cfg.denoiser_widths,
-            cfg.condition_every_block,
-            cfg.skips,
-            pol.pp("denoiser"),
-        )?;
+        let head = if m.uses_dt() {
+            PolicyHead::Dt(DecisionTransformer::new(
+                &cfg.dt,
+                cfg.state_dim,
+                cfg.cond_dim(),
+                cfg.action.dim(),
+                pol.pp("dt"),
+            )?)
+        } else {
+            let time = TimeEmbedding::new(cfg.time_dim, cfg.time_hidden, pol.pp("time"))?;
+            let ctx = cfg.state_dim + cfg.time_hidden + cfg.cond_dim();
+            let denoiser = Denoiser::new(
+                cfg.action.dim(),
+                ctx,
+                &cfg.denoiser_widths,
+                cfg.condition_every_block,
+                cfg.skips,
+                pol.pp("denoiser"),
+            )?;
+            PolicyHead::Diffusion { time, denoiser }
+        };
         Ok(Model {
             cfg: cfg.clone(),
             encoder,
             codebook,
             decoder,
-            time,
-            denoiser,
+            head,
             schedule: NoiseSchedule::new(cfg.beta_schedule, cfg.diffusion_steps),
             params: None,
             trainer: None,
@@ -173,16 +198,21 @@ impl Model {
                 lin(&format!("skill.decoder.mlp.{i}"), l);
             }
         }
-        for (i, l) in self.time.mlp.layers.iter().enumerate() {
-            lin(&format!("policy.time.{i}"), l);
-        }
-        for (j, b) in self.denoiser.blocks.iter().enumerate() {
-            lin(&format!("policy.denoiser.blocks.{j}.hidden"), &b.hidden);
-            if let Some(c) = &b.context {
-                lin(&format!("policy.denoiser.blocks.{j}.context"), c);
+        match &self.head {
+            PolicyHead::Diffusion { time, denoiser } => {
+                for (i, l) in time.mlp.layers.iter().enumerate() {
+                    lin(&format!("policy.time.{i}"), l);
+                }
+                for (j, b) in denoiser.blocks.iter().enumerate() {
+                    lin(&format!("policy.denoiser.blocks.{j}.hidden"), &b.hidden);
+                    if let Some(c) = &b.context {
+                        lin(&format!("policy.denoiser.blocks.{j}.context"), c);
+                    }
+                }
+                lin("policy.denoiser.out", &denoiser.out);
             }
+            PolicyHead::Dt(dt) => out.extend(dt.named_tensors("policy.dt")),
         }
-        lin("policy.denoiser.out", &self.denoiser.out);
         if let Some(c) = &self.codebook {
             out.push(("skill.codebook.embeddings".into(), c.embeddings.clone()));
         }
@@ -268,15 +298,19 @@ impl Model {
         })
     }
 
-    /// Draws the step's noise and computes [`Model::loss_with`].
+    /// Draws the step's noise and computes [`Model::loss_with`]; for the DT presets the loss
+    /// `α L_skill + γ L_action` with dropout drawn from `rng`.
     pub fn loss(&self, batch: &Batch, rng: &mut ModelRng) -> Result<Losses> {
+        if let PolicyHead::Dt(dt) = &self.head {
+            return self.dt_loss(dt, batch, rng);
+        }
         let draw = NoiseDraw::draw(rng, batch.len(), batch.action_dim, self.cfg.diffusion_steps);
         self.loss_with(batch, &draw)
     }
 
     /// The skill half: encoder, quantisation (with LISA's holding), decoder: the per-step
     /// condition, `α L_skill` (if any) and its parts.
-    fn skill_forward(&self, batch: &Batch) -> Result<SkillForward> {
+    pub(super) fn skill_forward(&self, batch: &Batch) -> Result<SkillForward> {
         let dev = Device::Cpu;
         let (s, l, _) = batch.dims();
         let b = batch.len();
@@ -369,6 +403,18 @@ impl Model {
     /// `L = α L_skill + γ L_ddpm` for `batch` with the given noise (candle autograd).
     pub fn loss_with(&self, batch: &Batch, draw: &NoiseDraw) -> Result<Losses> {
         batch.check_fits(&self.cfg)?;
+        let (time, denoiser) = match &self.head {
+            PolicyHead::Diffusion { time, denoiser } => (time, denoiser),
+            PolicyHead::Dt(_) => {
+                return Err(ModelError::config(
+                    "method",
+                    format!(
+                        "{} is a Decision-Transformer model: its loss takes no diffusion noise (use Model::loss)",
+                        self.cfg.method
+                    ),
+                ))
+            }
+        };
         let dev = Device::Cpu;
         let b = batch.len();
         let a = batch.action_dim;
@@ -383,9 +429,9 @@ impl Model {
             .schedule
             .add_noise(&batch.actions_host, &draw.eps, &draw.t, a);
         let x_t = Tensor::from_vec(x_t, (b, a), &dev)?; // (B, A)
-        let temb = self.time.forward(&draw.t)?; // (B, Th)
+        let temb = time.forward(&draw.t)?; // (B, Th)
         let ctx = Tensor::cat(&[&batch.obs, &temb, cond], 1)?; // (B, S + Th + C)
-        let eps_hat = self.denoiser.forward(&x_t, &ctx)?; // (B, A)
+        let eps_hat = denoiser.forward(&x_t, &ctx)?; // (B, A)
         let eps = Tensor::from_slice(&draw.eps, (b, a), &dev)?;
         let ddpm = mse(&eps_hat, &eps)?;
         let ddpm_v = scalar(&ddpm)?;
@@ -399,6 +445,7 @@ impl Model {
             recon: sk.recon,
             commit: sk.commit,
             codebook: sk.codebook,
+            action_ce: None,
             stats: sk.stats,
         })
     }
@@ -428,8 +475,9 @@ impl Model {
     }
 
     /// `kmeans` mode: initialises the codebook from this batch's encoder outputs, once.
+    /// (Also for the methods that always start so, [`Method::kmeans_init`](super::Method::kmeans_init).)
     pub fn maybe_kmeans_init(&mut self, batch: &Batch, rng: &mut ModelRng) -> Result<bool> {
-        if self.cfg.effective_reinit() != ReinitMode::Kmeans {
+        if self.cfg.effective_reinit() != ReinitMode::Kmeans && !self.cfg.method.kmeans_init() {
             return Ok(false);
         }
         let (enc, cb) = match (&self.encoder, &mut self.codebook) {
@@ -455,7 +503,7 @@ impl Model {
     /// path with [`fused::default_threads`](super::fused::default_threads) threads (or those of
     /// [`Model::set_threads`]); the same computation and random stream as
     /// [`Model::train_step_candle`] (see `fused/tests.rs`). `iteration` is 1-based, `epoch`
-    /// 0-based.
+    /// 0-based. The DT presets have no fused step: they train on the candle path.
     pub fn train_step(
         &mut self,
         batch: &Batch,
@@ -464,6 +512,9 @@ impl Model {
         iteration: u64,
         epoch: u64,
     ) -> Result<StepReport> {
+        if matches!(self.head, PolicyHead::Dt(_)) {
+            return self.train_step_candle(batch, opt, rng, iteration, epoch);
+        }
         let trainer = self.trainer.take().unwrap_or_default();
         let report = self.fused_step(&trainer, batch, opt, rng, iteration, epoch);
         self.trainer = Some(trainer);
@@ -492,6 +543,7 @@ impl Model {
             recon: g.recon,
             commit: g.commit,
             codebook: g.codebook,
+            action_ce: None,
             stats: g.stats,
         };
         self.report(g.total, &losses, iteration, epoch, rng)
@@ -555,6 +607,7 @@ impl Model {
             recon: l.recon,
             commit: l.commit,
             codebook: l.codebook,
+            action_ce: l.action_ce,
             codes_used,
             perplexity,
             mi_bits,

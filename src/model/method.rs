@@ -14,26 +14,58 @@ pub enum Method {
     LangDiffusion,
     /// The paper's "diffusion encoder" / Diffusion-LISA ablation: LISA's skill encoder + VQ (no
     /// decoder, no reinitialisation, a new skill every `horizon` steps) under the diffusion
-    /// policy. Not LISA itself, whose policy is a Decision Transformer. Old name: `lisa`.
-    #[serde(alias = "lisa")]
+    /// policy. Not LISA itself, whose policy is a Decision Transformer (`lisa`). Checkpoints
+    /// written before the rename say `lisa`; [`ModelConfig::upgrade_stored`] tells them apart.
+    ///
+    /// [`ModelConfig::upgrade_stored`]: super::ModelConfig::upgrade_stored
     DiffusionLisa,
-    /// `diffusion-lisa` with code reinitialisation. Old name: `lisa-init`.
-    #[serde(alias = "lisa-init")]
+    /// `diffusion-lisa` with code reinitialisation (old name `lisa-init`, as above).
     DiffusionLisaInit,
     /// `lcsd` without reinitialisation.
     LcsdNoReinit,
     /// `lcsd` without the decoder ("Diffusion encoder" + reinitialisation).
     LcsdNoDecoder,
+    /// The paper's Lang+DT: the Decision-Transformer policy conditioned on the text embedding.
+    LangDt,
+    /// LISA as published: its option selector and VQ (k-means initialisation, no decoder, no
+    /// reinitialisation, a new option every `horizon` steps) under the DT policy.
+    Lisa,
+    /// `lisa` with LCSD's code reinitialisation (the paper's LISA+init).
+    LisaInit,
+    /// LCSD's skill encoder, decoder and reinitialisation under the DT policy (LCSD+DT).
+    LcsdDt,
 }
 
 impl Method {
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 10] = [
         Method::Lcsd,
         Method::LangDiffusion,
         Method::DiffusionLisa,
         Method::DiffusionLisaInit,
         Method::LcsdNoReinit,
         Method::LcsdNoDecoder,
+        Method::LangDt,
+        Method::Lisa,
+        Method::LisaInit,
+        Method::LcsdDt,
+    ];
+
+    /// The presets whose policy is the diffusion model.
+    pub const DIFFUSION: [Method; 6] = [
+        Method::Lcsd,
+        Method::LangDiffusion,
+        Method::DiffusionLisa,
+        Method::DiffusionLisaInit,
+        Method::LcsdNoReinit,
+        Method::LcsdNoDecoder,
+    ];
+
+    /// The presets whose policy is the Decision Transformer.
+    pub const DT: [Method; 4] = [
+        Method::LangDt,
+        Method::Lisa,
+        Method::LisaInit,
+        Method::LcsdDt,
     ];
 
     /// The preset's name (`"lcsd"`, `"lang-diffusion"`, ...).
@@ -45,30 +77,62 @@ impl Method {
             Method::DiffusionLisaInit => "diffusion-lisa-init",
             Method::LcsdNoReinit => "lcsd-no-reinit",
             Method::LcsdNoDecoder => "lcsd-no-decoder",
+            Method::LangDt => "lang-dt",
+            Method::Lisa => "lisa",
+            Method::LisaInit => "lisa-init",
+            Method::LcsdDt => "lcsd-dt",
         }
+    }
+
+    /// The name checkpoints written before the Diffusion-LISA rename gave this method, if it
+    /// had another one (`diffusion-lisa` was `lisa`).
+    pub fn old_name(self) -> Option<&'static str> {
+        match self {
+            Method::DiffusionLisa => Some("lisa"),
+            Method::DiffusionLisaInit => Some("lisa-init"),
+            _ => None,
+        }
+    }
+
+    /// The policy is the Decision Transformer (else the diffusion model).
+    pub fn uses_dt(self) -> bool {
+        Method::DT.contains(&self)
     }
 
     /// Skill encoder and codebook present.
     pub fn uses_skills(self) -> bool {
-        self != Method::LangDiffusion
+        !matches!(self, Method::LangDiffusion | Method::LangDt)
     }
 
     /// Skill decoder (instruction recovery) present.
     pub fn uses_decoder(self) -> bool {
-        matches!(self, Method::Lcsd | Method::LcsdNoReinit)
+        matches!(self, Method::Lcsd | Method::LcsdNoReinit | Method::LcsdDt)
     }
 
     /// Code reinitialisation enabled.
     pub fn uses_reinit(self) -> bool {
         matches!(
             self,
-            Method::Lcsd | Method::DiffusionLisaInit | Method::LcsdNoDecoder
+            Method::Lcsd
+                | Method::DiffusionLisaInit
+                | Method::LcsdNoDecoder
+                | Method::LisaInit
+                | Method::LcsdDt
         )
     }
 
     /// A skill is chosen every `horizon` steps and held in between (LISA).
     pub fn holds_skills(self) -> bool {
-        matches!(self, Method::DiffusionLisa | Method::DiffusionLisaInit)
+        matches!(
+            self,
+            Method::DiffusionLisa | Method::DiffusionLisaInit | Method::Lisa | Method::LisaInit
+        )
+    }
+
+    /// The codebook starts from k-means of the first batch's encoder outputs whatever the
+    /// reinitialisation rule (LISA's `kmeans_init=True`).
+    pub fn kmeans_init(self) -> bool {
+        matches!(self, Method::Lisa | Method::LisaInit)
     }
 }
 
@@ -81,18 +145,16 @@ impl std::fmt::Display for Method {
 impl std::str::FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        // The names before the Diffusion-LISA rename still parse (old scripts and checkpoints).
-        let s = match s {
-            "lisa" => "diffusion-lisa",
-            "lisa-init" => "diffusion-lisa-init",
-            other => other,
-        };
         Method::ALL
             .iter()
             .copied()
             .find(|m| m.name() == s)
             .ok_or_else(|| {
-                format!("unknown method '{s}' (expected one of: lcsd, lang-diffusion, diffusion-lisa, diffusion-lisa-init, lcsd-no-reinit, lcsd-no-decoder)")
+                let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!(
+                    "unknown method '{s}' (expected one of: {})",
+                    names.join(", ")
+                )
             })
     }
 }

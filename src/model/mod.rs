@@ -9,7 +9,8 @@
 //!    seeded parameter store), [`obs`] (state features), [`error`] ([`ModelError`]), [`optim`]
 //!    (the fused AdamW and its configuration), [`mi`] (codebook statistics).
 //! 2. The parts: [`skill_encoder`], [`codebook`] (VQ, reinitialisation, [`SkillId`]),
-//!    [`skill_decoder`], [`diffusion`] (noise schedule, denoiser, samplers).
+//!    [`skill_decoder`], [`diffusion`] (noise schedule, denoiser, samplers), [`dt`] (the
+//!    Decision-Transformer policy).
 //! 3. What a model is and what it eats: [`method`] (the presets) → [`config`] ([`ModelConfig`],
 //!    validation, parameter and memory estimates) → [`batch`] ([`Batch`], [`NoiseDraw`]); what a
 //!    step returns: [`step`] ([`Losses`], [`StepReport`]) and [`act`] ([`SkillTracker`], [`Act`]).
@@ -17,7 +18,8 @@
 //!    against candle's autograd in its tests). It reads a model only through a
 //!    [`fused::ParamSnapshot`] (configuration, schedule, weights by checkpoint name).
 //! 5. [`lcsd`]: the [`Model`] (its parts, the loss `L = α L_skill + γ L_ddpm` on candle, the fused
-//!    training step, the codebook's bookkeeping), which builds that snapshot.
+//!    training step, the codebook's bookkeeping), which builds that snapshot; [`dt_step`]: the
+//!    loss of the Decision-Transformer presets (`α L_skill + γ L_action`).
 //! 6. [`policy`]: the inference [`Policy`], taken from a model by [`Model::policy`].
 //!
 //! Saving and loading a model (`Model::save`, `Model::load`) belong to the checkpoint format,
@@ -36,6 +38,8 @@ pub mod batch;
 pub mod codebook;
 pub mod config;
 pub mod diffusion;
+pub mod dt;
+pub mod dt_step;
 pub mod error;
 pub mod fused;
 pub mod lcsd;
@@ -55,15 +59,16 @@ pub mod step;
 #[cfg(test)]
 mod tests;
 
-pub use act::{Act, SkillTracker};
+pub use act::{Act, ContextStep, SkillTracker};
 pub use batch::{Batch, NoiseDraw};
 pub use codebook::{Codebook, CodebookUpdate, ReinitConfig, ReinitEvent, ReinitMode, SkillId};
 pub use config::{MemoryEstimate, ModelConfig, ParamCount, ReconReduction, TextInput};
 pub use diffusion::{
     ActionSpec, BetaSchedule, DdimSampler, DdpmSampler, NoiseSchedule, SamplerSpec,
 };
+pub use dt::DtConfig;
 pub use error::{ModelError, Result};
-pub use lcsd::Model;
+pub use lcsd::{Model, PolicyHead};
 pub use method::Method;
 pub use obs::{
     Minigrid151, Minigrid151Unit, MinigridOneHot, ObsError, ObsFeatures, ObsSpec, Observation,

@@ -1,17 +1,20 @@
 //! The inference side of a [`Model`]: [`Model::policy`] takes a [`Policy`] on a snapshot of
 //! the weights, which chooses skills (with LISA's holding for the methods that hold), decodes
 //! skill sequences back to text embeddings, and samples actions with DDPM or DDIM, on the fused
-//! kernels ([`Policy::act`]) or in candle ops ([`Policy::act_candle`], the reference).
+//! kernels ([`Policy::act`]) or in candle ops ([`Policy::act_candle`], the reference). A
+//! Decision-Transformer policy acts in candle ops on the context window each environment's
+//! [`SkillTracker`] keeps (the last K steps), taking the most likely action as LISA does.
 
-use super::act::{Act, SkillTracker};
+use super::act::{Act, ContextStep, SkillTracker};
 use super::codebook::{nearest_codes, Codebook, SkillId};
 use super::config::ModelConfig;
 use super::diffusion::{
     ActionSpec, DdimSampler, DdpmSampler, Denoiser, NoiseSchedule, SamplerSpec, TimeEmbedding,
 };
+use super::dt::{DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
 use super::fused::FusedPolicy;
-use super::lcsd::Model;
+use super::lcsd::{Model, PolicyHead};
 use super::rng::ModelRng;
 use super::skill_decoder::SkillDecoder;
 use super::skill_encoder::SkillEncoder;
@@ -21,6 +24,15 @@ impl Model {
     /// An inference policy on a snapshot of the weights (detached copies: no autograd graph
     /// ever builds up, and later training does not change it; take a new one after training).
     pub fn policy(&self) -> Result<Policy> {
+        let head = match &self.head {
+            PolicyHead::Diffusion { time, denoiser } => Head::Diffusion {
+                time: time.snapshot()?,
+                denoiser: denoiser.snapshot()?,
+                schedule: self.schedule.clone(),
+                fused: Box::new(FusedPolicy::new(&self.param_snapshot())?),
+            },
+            PolicyHead::Dt(dt) => Head::Dt(dt.snapshot()?),
+        };
         Ok(Policy {
             cfg: self.cfg.clone(),
             encoder: self
@@ -34,10 +46,7 @@ impl Model {
                 .as_ref()
                 .map(SkillDecoder::snapshot)
                 .transpose()?,
-            time: self.time.snapshot()?,
-            denoiser: self.denoiser.snapshot()?,
-            schedule: self.schedule.clone(),
-            fused: FusedPolicy::new(&self.param_snapshot())?,
+            head,
         })
     }
 }
@@ -51,10 +60,20 @@ pub struct Policy {
     encoder: Option<SkillEncoder>,
     codebook: Option<Tensor>,
     decoder: Option<SkillDecoder>,
-    time: TimeEmbedding,
-    denoiser: Denoiser,
-    schedule: NoiseSchedule,
-    fused: FusedPolicy,
+    head: Head,
+}
+
+/// The policy half of a [`Policy`].
+#[derive(Clone, Debug)]
+enum Head {
+    Diffusion {
+        time: TimeEmbedding,
+        denoiser: Denoiser,
+        schedule: NoiseSchedule,
+        /// Boxed: the kernels' copy of the weights and configuration is large.
+        fused: Box<FusedPolicy>,
+    },
+    Dt(DecisionTransformer),
 }
 
 impl Policy {
@@ -181,9 +200,14 @@ impl Policy {
         sampler: &SamplerSpec,
         rng: &mut ModelRng,
     ) -> Result<Act> {
-        let o = obs.flatten_all()?.to_vec1::<f32>()?;
-        let t = text.flatten_all()?.to_vec1::<f32>()?;
-        self.fused.act(&o, &t, trackers, sampler, rng)
+        match &self.head {
+            Head::Diffusion { fused, .. } => {
+                let o = obs.flatten_all()?.to_vec1::<f32>()?;
+                let t = text.flatten_all()?.to_vec1::<f32>()?;
+                fused.act(&o, &t, trackers, sampler, rng)
+            }
+            Head::Dt(dt) => self.act_dt(dt, obs, text, trackers),
+        }
     }
 
     /// As [`Policy::act`] on row-major buffers: `obs` (B · S), `text` (B · L).
@@ -195,19 +219,131 @@ impl Policy {
         sampler: &SamplerSpec,
         rng: &mut ModelRng,
     ) -> Result<Act> {
-        self.fused.act(obs, text, trackers, sampler, rng)
+        match &self.head {
+            Head::Diffusion { fused, .. } => fused.act(obs, text, trackers, sampler, rng),
+            Head::Dt(dt) => {
+                let (s, l) = (self.cfg.state_dim, self.cfg.text_dim);
+                let b = trackers.len();
+                if obs.len() != b * s || text.len() != b * l {
+                    return Err(ModelError::Batch(format!(
+                        "{b} trackers but {} observation and {} text values",
+                        obs.len(),
+                        text.len()
+                    )));
+                }
+                let o = Tensor::from_slice(obs, (b, s), &Device::Cpu)?;
+                let t = Tensor::from_slice(text, (b, l), &Device::Cpu)?;
+                self.act_dt(dt, &o, &t, trackers)
+            }
+        }
     }
 
     /// Uses `threads` threads for [`Policy::act`] (default: `RAYON_NUM_THREADS`, else the
-    /// available parallelism).
+    /// available parallelism). The Decision Transformer runs on candle's threads.
     pub fn with_fused_threads(mut self, threads: usize) -> Self {
-        self.fused = self.fused.with_threads(threads);
+        if let Head::Diffusion { fused, .. } = &mut self.head {
+            **fused = (**fused).clone().with_threads(threads);
+        }
         self
     }
 
-    /// The fused inference kernels this policy runs.
-    pub fn fused(&self) -> &FusedPolicy {
-        &self.fused
+    /// The fused inference kernels this policy runs (none for a Decision Transformer).
+    pub fn fused(&self) -> Option<&FusedPolicy> {
+        match &self.head {
+            Head::Diffusion { fused, .. } => Some(fused.as_ref()),
+            Head::Dt(_) => None,
+        }
+    }
+
+    /// The policy is a Decision Transformer (else the diffusion model).
+    pub fn is_dt(&self) -> bool {
+        matches!(self.head, Head::Dt(_))
+    }
+
+    /// One Decision-Transformer step per row: the condition (with LISA's holding), the window
+    /// of the tracker's context and this state, the most likely action; the step joins the
+    /// context (trimmed to K − 1 steps).
+    fn act_dt(
+        &self,
+        dt: &DecisionTransformer,
+        obs: &Tensor,
+        text: &Tensor,
+        trackers: &mut [SkillTracker],
+    ) -> Result<Act> {
+        let b = obs.dims()[0];
+        if trackers.len() != b || text.dims()[0] != b {
+            return Err(ModelError::Batch(format!(
+                "{b} observations, {} text rows, {} trackers",
+                text.dims()[0],
+                trackers.len()
+            )));
+        }
+        let (cond, skills) = self.condition(obs, text, trackers)?;
+        let (s, a) = (self.cfg.state_dim, self.cfg.action.dim());
+        let c = cond.dims()[1];
+        let k = dt.cfg.context.max(1);
+        let obs_v = obs.flatten_all()?.to_vec1::<f32>()?;
+        let cond_v = cond.flatten_all()?.to_vec1::<f32>()?;
+        let keep = |tr: &SkillTracker| tr.context.len().min(k - 1);
+        let width = trackers.iter().map(|tr| keep(tr) + 1).max().unwrap_or(1);
+        let (mut st, mut co, mut ac) = (
+            vec![0f32; b * width * s],
+            vec![0f32; b * width * c],
+            vec![0f32; b * width * a],
+        );
+        let mut ts = vec![0u32; b * width];
+        for (r, tr) in trackers.iter().enumerate() {
+            let past = &tr.context[tr.context.len() - keep(tr)..];
+            let now = ContextStep {
+                obs: obs_v[r * s..(r + 1) * s].to_vec(),
+                cond: cond_v[r * c..(r + 1) * c].to_vec(),
+                action: 0,
+                t: tr.step,
+            };
+            for (j, step) in past.iter().chain(std::iter::once(&now)).enumerate() {
+                let slot = r * width + j;
+                st[slot * s..(slot + 1) * s].copy_from_slice(&step.obs);
+                co[slot * c..(slot + 1) * c].copy_from_slice(&step.cond);
+                // The current step's action is never read: its token comes after the logits.
+                if j < past.len() {
+                    ac[slot * a + step.action as usize] = 1.0;
+                }
+                ts[slot] = step.t.min(u32::MAX as usize) as u32;
+            }
+        }
+        let dev = Device::Cpu;
+        let x = DtInput {
+            states: Tensor::from_vec(st, (b, width, s), &dev)?,
+            cond: Tensor::from_vec(co, (b, width, c), &dev)?,
+            actions: Tensor::from_vec(ac, (b, width, a), &dev)?,
+            timesteps: ts,
+        };
+        let logits = dt.forward(&x, None)?.to_vec3::<f32>()?; // (B, width, A)
+        let mut actions = Vec::with_capacity(b);
+        let mut raw = vec![-1f32; b * a];
+        for (r, tr) in trackers.iter_mut().enumerate() {
+            let row = &logits[r][keep(tr)];
+            let best = (0..a)
+                .max_by(|&x, &y| row[x].total_cmp(&row[y]).then(y.cmp(&x)))
+                .unwrap_or(0);
+            raw[r * a + best] = 1.0;
+            actions.push(best);
+            tr.context.push(ContextStep {
+                obs: obs_v[r * s..(r + 1) * s].to_vec(),
+                cond: cond_v[r * c..(r + 1) * c].to_vec(),
+                action: best as u32,
+                t: tr.step,
+            });
+            let extra = tr.context.len().saturating_sub(k - 1);
+            tr.context.drain(..extra);
+            tr.step += 1;
+        }
+        Ok(Act {
+            actions: actions.iter().map(|&i| vec![i as f32]).collect(),
+            discrete: Some(actions),
+            skills,
+            raw,
+        })
     }
 
     /// Whether any weight of the candle side would record an autograd graph (never: the
@@ -217,13 +353,18 @@ impl Policy {
         if let Some(e) = &self.encoder {
             ts.extend(e.mlp.layers.iter().map(|l| &l.weight));
         }
-        ts.extend(self.denoiser.blocks.iter().map(|b| &b.hidden.weight));
-        ts.extend(self.time.mlp.layers.iter().map(|l| &l.weight));
+        match &self.head {
+            Head::Diffusion { time, denoiser, .. } => {
+                ts.extend(denoiser.blocks.iter().map(|b| &b.hidden.weight));
+                ts.extend(time.mlp.layers.iter().map(|l| &l.weight));
+            }
+            Head::Dt(dt) => ts.extend(dt.blocks.iter().map(|b| &b.qkv.weight)),
+        }
         ts.extend(self.codebook.iter());
         ts.iter().any(|t| t.track_op())
     }
 
-    /// [`Policy::act`] computed with candle ops.
+    /// [`Policy::act`] computed with candle ops (a Decision Transformer always is).
     pub fn act_candle(
         &self,
         obs: &Tensor,
@@ -232,6 +373,15 @@ impl Policy {
         sampler: &SamplerSpec,
         rng: &mut ModelRng,
     ) -> Result<Act> {
+        let (time, denoiser, schedule) = match &self.head {
+            Head::Diffusion {
+                time,
+                denoiser,
+                schedule,
+                ..
+            } => (time, denoiser, schedule),
+            Head::Dt(dt) => return self.act_dt(dt, obs, text, trackers),
+        };
         let b = obs.dims()[0];
         if trackers.len() != b || text.dims()[0] != b {
             return Err(ModelError::Batch(format!(
@@ -245,24 +395,21 @@ impl Policy {
         let th = self.cfg.time_hidden;
         let eps = |x: &[f32], t: usize| -> candle_core::Result<Vec<f32>> {
             let x = Tensor::from_slice(x, (b, a), &Device::Cpu)?;
-            let temb = self.time.forward(&[t])?.broadcast_as((b, th))?; // (B, Th)
+            let temb = time.forward(&[t])?.broadcast_as((b, th))?; // (B, Th)
             let ctx = Tensor::cat(&[obs, &temb, &cond], 1)?;
-            self.denoiser
-                .forward(&x, &ctx)?
-                .flatten_all()?
-                .to_vec1::<f32>()
+            denoiser.forward(&x, &ctx)?.flatten_all()?.to_vec1::<f32>()
         };
         let raw = match *sampler {
             SamplerSpec::Ddpm => DdpmSampler {
                 clip_sample: self.cfg.clip_sample,
             }
-            .sample(&self.schedule, b, a, rng, eps)?,
+            .sample(schedule, b, a, rng, eps)?,
             SamplerSpec::Ddim { steps, eta } => DdimSampler {
                 steps,
                 eta,
                 clip_sample: self.cfg.clip_sample,
             }
-            .sample(&self.schedule, b, a, rng, eps)?,
+            .sample(schedule, b, a, rng, eps)?,
         };
         for t in trackers.iter_mut() {
             t.step += 1;

@@ -33,6 +33,8 @@ pub struct Losses {
     pub commit: f32,
     /// Codebook MSE (reported also with EMA updates, where it is not trained on).
     pub codebook: f32,
+    /// The Decision Transformer's action cross-entropy (`None` for the diffusion policy).
+    pub action_ce: Option<f32>,
     pub stats: SkillStats,
 }
 
@@ -44,6 +46,9 @@ pub struct StepReport {
     pub recon: f32,
     pub commit: f32,
     pub codebook: f32,
+    /// The Decision Transformer's action cross-entropy (absent for the diffusion policy).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_ce: Option<f32>,
     /// Distinct codes selected in the batch.
     pub codes_used: usize,
     /// exp(H) of the batch's code distribution.

@@ -163,6 +163,9 @@ pub fn pca(points: &[Vec<f64>]) -> Result<Pca, ReportError> {
     })
 }
 
+/// The share of encoder outputs [`Embedding::view_bounds`] leaves out at each end of an axis.
+pub const VIEW_TAIL: f64 = 0.01;
+
 /// One sampled encoder output in the plane.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EmbeddedPoint {
@@ -245,6 +248,56 @@ impl Embedding {
         })
     }
 
+    /// The part of the plane a view frames first: on each axis the encoder outputs between their
+    /// 1st and 99th percentiles ([`VIEW_TAIL`]) and the live code vectors within half that
+    /// range beyond it, with a 5% margin. A few far outliers (and dead codes, which keep their
+    /// initial vectors) would otherwise squeeze the bulk of the points into a corner; views
+    /// count what falls outside ([`Embedding::outside`]) and may zoom out to it.
+    pub fn view_bounds(&self) -> ([f64; 2], [f64; 2]) {
+        let span = |pts: Vec<f64>, codes: Vec<f64>| {
+            let mut v: Vec<f64> = pts.into_iter().filter(|x| x.is_finite()).collect();
+            v.sort_by(|a, b| a.total_cmp(b));
+            let (mut lo, mut hi) = match v.len() {
+                0 => (f64::INFINITY, f64::NEG_INFINITY),
+                n => {
+                    let k = ((n as f64) * VIEW_TAIL).floor() as usize;
+                    (v[k.min(n - 1)], v[(n - 1).saturating_sub(k)])
+                }
+            };
+            let w = (hi - lo).max(0.0);
+            for c in codes.into_iter().filter(|x| x.is_finite()) {
+                if v.is_empty() || (c >= lo - w / 2.0 && c <= hi + w / 2.0) {
+                    lo = lo.min(c);
+                    hi = hi.max(c);
+                }
+            }
+            if !lo.is_finite() || !hi.is_finite() {
+                return [-1.0, 1.0];
+            }
+            let pad = ((hi - lo) * 0.05).max(1e-6);
+            [lo - pad, hi + pad]
+        };
+        let live = || self.codes.iter().filter(|c| !c.dead);
+        (
+            span(
+                self.points.iter().map(|p| p.x).collect(),
+                live().map(|c| c.x).collect(),
+            ),
+            span(
+                self.points.iter().map(|p| p.y).collect(),
+                live().map(|c| c.y).collect(),
+            ),
+        )
+    }
+
+    /// The encoder outputs outside `bounds` (from [`Embedding::view_bounds`]).
+    pub fn outside(&self, (xb, yb): ([f64; 2], [f64; 2])) -> usize {
+        self.points
+            .iter()
+            .filter(|p| p.x < xb[0] || p.x > xb[1] || p.y < yb[0] || p.y > yb[1])
+            .count()
+    }
+
     /// The sampled point nearest to `(x, y)` in the plane (for hover), if any.
     pub fn nearest_point(&self, x: f64, y: f64) -> Option<&EmbeddedPoint> {
         self.points.iter().min_by(|a, b| {
@@ -289,6 +342,53 @@ mod tests {
         assert!(close(x, 3.0 * 2f64.sqrt()) && close(y, 0.0));
         // Deterministic: the same input gives the same bits.
         assert_eq!(pca(&pts).unwrap(), p);
+    }
+
+    /// Issue 12 (embeddings): the first view frames the bulk of the outputs: 2 far outliers
+    /// among 200 points and a far dead code stay outside it and are counted; a live code
+    /// just beyond the bulk is kept inside; an empty plane gets a unit frame.
+    #[test]
+    fn the_view_frames_the_bulk_and_counts_outliers_item12emb() {
+        let pt = |x: f64, y: f64| EmbeddedPoint {
+            x,
+            y,
+            code: 0,
+            episode: 0,
+            step: 0,
+            instruction: String::new(),
+        };
+        let code = |x: f64, y: f64, dead: bool| EmbeddedCode {
+            x,
+            y,
+            code: 0,
+            uses: 1,
+            dead,
+        };
+        let mut points: Vec<EmbeddedPoint> = (0..198)
+            .map(|i| pt((i % 10) as f64 / 10.0, (i / 10) as f64 / 20.0))
+            .collect();
+        points.push(pt(500.0, 0.5));
+        points.push(pt(0.5, -400.0));
+        let e = Embedding {
+            points,
+            codes: vec![code(1.3, 0.5, false), code(90.0, 90.0, true)],
+            explained: [0.5, 0.2],
+            candidates: 200,
+        };
+        let (xb, yb) = e.view_bounds();
+        assert!(xb[0] < 0.0 && xb[1] > 1.3 && xb[1] < 2.0, "{xb:?}");
+        assert!(yb[0] < 0.0 && yb[0] > -1.0 && yb[1] < 2.0, "{yb:?}");
+        assert_eq!(e.outside((xb, yb)), 2);
+        // Without the outliers everything is inside.
+        let mut bulk = e.clone();
+        bulk.points.truncate(198);
+        assert_eq!(bulk.outside(bulk.view_bounds()), 0);
+        let none = Embedding {
+            points: vec![],
+            codes: vec![],
+            ..e
+        };
+        assert_eq!(none.view_bounds(), ([-1.0, 1.0], [-1.0, 1.0]));
     }
 
     #[test]

@@ -17,7 +17,6 @@ use plotters_backend::{
     BackendColor, BackendCoord, BackendStyle, BackendTextStyle, DrawingBackend, DrawingErrorKind,
     FontStyle,
 };
-use std::sync::OnceLock;
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/LICENSE-DejaVu.txt`). The web explorer
 /// draws no PNG figures, so its build does not carry the fonts.
@@ -40,7 +39,7 @@ fn fonts() -> Option<&'static Fonts> {
 
 #[cfg(not(target_arch = "wasm32"))]
 fn fonts() -> Option<&'static Fonts> {
-    static FONTS: OnceLock<Option<Fonts>> = OnceLock::new();
+    static FONTS: std::sync::OnceLock<Option<Fonts>> = std::sync::OnceLock::new();
     FONTS
         .get_or_init(|| {
             Some(Fonts {

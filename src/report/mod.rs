@@ -33,6 +33,7 @@ mod embedding;
 mod glyphs;
 mod heatmap;
 pub mod input;
+mod metrics;
 mod render;
 mod scatter;
 pub mod snapshots;
@@ -40,13 +41,11 @@ mod title;
 
 pub use codebook::{codebook_dimensions, codebook_png, codebook_png_bytes};
 pub use compare::{comparable, compare_png, compare_png_bytes, CompareColumn, COMPARE_WORDS};
-pub use curves::{
-    curve_keys, curves_dimensions, curves_png, curves_png_bytes, run_curves, run_curves_of,
-    run_label,
-};
+pub use curves::{curves_dimensions, curves_png, curves_png_bytes};
 pub use embedding::{pca, EmbeddedCode, EmbeddedPoint, Embedding, Pca};
 pub use heatmap::{heatmap_dimensions, heatmap_png, heatmap_png_bytes};
 pub use input::{normalise_matrix, MatrixNorm};
+pub use metrics::{curve_keys, run_curves, run_curves_of, run_label};
 pub use scatter::{embedding_png, embedding_png_bytes};
 pub use title::{short_level, FigureTitle};
 

@@ -1,22 +1,17 @@
-//! Analyses of the skills: `codebook`, `recon` and `map` (the skill-word map).
+//! Analyses of the skills: `codebook` and `map` (the skill-word map); `recon` is in `recon.rs`.
 
 use super::browse::episode_skill_ids;
-use super::command::{CodeSource, Focus};
+use super::command::CodeSource;
 use super::error::{Result as R, SessionError};
 use super::reports::{CodeWords, MapSummary};
 use super::state::{abbreviate, Session};
-use super::state::{CodebookReport, MapReport, ReconReport};
-use super::view::skill_runs;
+use super::state::{CodebookReport, MapReport};
 use super::Progress;
 use crate::checkpoint::Checkpoint;
 use crate::eval::{codebook_stats, count_codes, SkillWordMap, StopWords};
 use crate::model::SkillId;
-use crate::text::cosine;
 use std::fmt;
 use std::sync::Arc;
-
-/// Nearest dataset instructions listed by `recon`.
-const NEAREST: usize = 5;
 
 impl Session {
     // ---- analyses --------------------------------------------------------------------------
@@ -124,97 +119,6 @@ impl Session {
         Ok(r)
     }
 
-    pub(super) fn recon(&mut self) -> R<ReconReport> {
-        let c = self.skill_checkpoint("recon")?;
-        if !c.policy.cfg.method.uses_decoder() {
-            return Err(SessionError::NoDecoder {
-                method: c.policy.cfg.method,
-            });
-        }
-        let (source, per_step, target) = match (self.focus, &self.episode) {
-            (Focus::Episode, Some(e)) => (
-                format!("episode {}", e.index),
-                e.skills.clone().unwrap_or_default(),
-                e.instruction.clone(),
-            ),
-            _ => (
-                "rollout".to_string(),
-                self.rollout.steps.iter().filter_map(|s| s.skill).collect(),
-                self.conditioning_text().to_string(),
-            ),
-        };
-        if per_step.is_empty() {
-            return Err(SessionError::NoSkillsYet { of: source });
-        }
-        let sequence: Vec<u32> = skill_runs(&per_step.iter().map(|&k| Some(k)).collect::<Vec<_>>())
-            .iter()
-            .map(|r| r.skill)
-            .collect();
-        let k = c.policy.cfg.recon_options;
-        let decoded: Vec<u32> = sequence.iter().take(k).copied().collect();
-        let ids: Vec<SkillId> = sequence.iter().map(|&s| SkillId(s)).collect();
-        let rec = c.policy.reconstruct(&[ids])?;
-        let rec: Vec<f32> = rec.flatten_all()?.to_vec1::<f32>()?;
-        let emb = c.cache.get(&target)?;
-        if rec.len() != emb.len() {
-            return Err(SessionError::Mismatch(format!(
-                "the decoder gives {} values but the text encoder {}",
-                rec.len(),
-                emb.len()
-            )));
-        }
-        let mse = rec
-            .iter()
-            .zip(emb.iter())
-            .map(|(a, b)| ((a - b) as f64).powi(2))
-            .sum::<f64>()
-            / rec.len().max(1) as f64;
-        let cos = cosine(&rec, &emb) as f64;
-        let mut nearest = Vec::new();
-        let mut rank = None;
-        let mut candidates = 0;
-        if let Some(ds) = &self.data {
-            let mut texts: Vec<String> = ds
-                .instructions()
-                .iter()
-                .map(|(s, _)| s.to_string())
-                .collect();
-            if !texts.contains(&target) {
-                texts.push(target.clone());
-            }
-            let refs: Vec<&str> = texts.iter().map(String::as_str).collect();
-            let idx = c.cache.intern(&refs)?;
-            let mut scored: Vec<(String, f64)> = texts
-                .iter()
-                .zip(&idx)
-                .filter_map(|(t, &i)| {
-                    c.cache
-                        .embedding(i)
-                        .map(|e| (t.clone(), cosine(&rec, &e) as f64))
-                })
-                .collect();
-            scored.sort_by(|a, b| b.1.total_cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
-            candidates = scored.len();
-            let own = scored.iter().find(|(t, _)| *t == target).map(|(_, s)| *s);
-            rank = own.map(|s| scored.iter().filter(|(_, x)| *x > s).count());
-            nearest = scored.into_iter().take(NEAREST).collect();
-        }
-        let report = ReconReport {
-            source,
-            sequence,
-            decoded,
-            target,
-            mse,
-            cosine: cos,
-            nearest,
-            rank,
-            candidates,
-            options: k,
-        };
-        self.recon = Some(report.clone());
-        Ok(report)
-    }
-
     pub(super) fn ensure_map(&mut self, on_progress: &mut dyn FnMut(&Progress) -> bool) -> R<()> {
         if self.map.is_some() {
             return Ok(());
@@ -295,45 +199,5 @@ impl fmt::Display for CodebookReport {
             if s.collapsed { "COLLAPSED: " } else { "" },
             s.verdict
         )
-    }
-}
-
-/// `recon`'s lines.
-impl fmt::Display for ReconReport {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let names = |v: &[u32]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        write!(
-            f,
-            "recon of the {}'s skills {} (decoder reads the first {}: {})",
-            self.source,
-            abbreviate(&names(&self.sequence), 12, " → "),
-            self.options,
-            names(&self.decoded).join(" → ")
-        )?;
-        write!(
-            f,
-            "\nvs {:?}: MSE {:.5}, cosine {:.3}",
-            self.target, self.mse, self.cosine
-        )?;
-        if let Some(r) = self.rank {
-            write!(
-                f,
-                "\nrank of the instruction: {} of {} (1 = nearest)",
-                r + 1,
-                self.candidates
-            )?;
-        }
-        if self.nearest.is_empty() {
-            return write!(f, "\n(load data to list the nearest dataset instructions)");
-        }
-        write!(f, "\nnearest dataset instructions:")?;
-        for (t, s) in &self.nearest {
-            write!(
-                f,
-                "\n  {s:.3}  {t}{}",
-                if *t == self.target { "  ◀" } else { "" }
-            )?;
-        }
-        Ok(())
     }
 }

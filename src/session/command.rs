@@ -49,8 +49,9 @@ pub enum Command {
     Codebook(Option<CodeSource>),
     /// `skills`: the skill timeline of the shown sequence.
     Skills,
-    /// `recon`: the decoder's reconstruction of the rollout's skill sequence.
-    Recon,
+    /// `recon [all]`: the decoder's reconstruction of the shown sequence's skill groups up to
+    /// the shown frame, or of all of them.
+    Recon(ReconScope),
     /// `map`: the skill-word correlation map on the loaded data.
     Map,
     /// `code N`: where the loaded dataset uses skill code N (its episodes, steps, instructions).
@@ -59,6 +60,14 @@ pub enum Command {
     ExportHeatmap { path: PathBuf, norm: MapNorm },
     /// `export codebook PATH.png`.
     ExportCodebook(PathBuf),
+    /// `embedding [N]`: PCA of the codebook and N sampled encoder outputs on the loaded data.
+    Embedding(usize),
+    /// `export embedding PATH.png`.
+    ExportEmbedding(PathBuf),
+    /// `compare PATH`: a second checkpoint beside the loaded one on the loaded data.
+    Compare(PathBuf),
+    /// `export compare PATH.png`.
+    ExportCompare(PathBuf),
     /// `save snapshot PATH`: the rollout's level as a snapshot record (JSON Lines).
     SaveSnapshot(PathBuf),
     /// `status`.
@@ -109,6 +118,26 @@ pub enum Focus {
     Rollout,
     /// The dataset episode chosen with `episode`.
     Episode,
+}
+
+/// Which steps of the shown rollout or episode `recon` decodes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReconScope {
+    /// The steps up to the shown frame (scrubbing the frames changes the answer).
+    #[default]
+    Frame,
+    /// Every step of the sequence.
+    All,
+}
+
+impl ReconScope {
+    pub fn name(self) -> &'static str {
+        match self {
+            ReconScope::Frame => "frame",
+            ReconScope::All => "all",
+        }
+    }
 }
 
 /// Where `codebook` counts code selections.
@@ -199,13 +228,18 @@ impl fmt::Display for Command {
             Command::Codebook(None) => f.write_str("codebook"),
             Command::Codebook(Some(s)) => write!(f, "codebook {}", s.name()),
             Command::Skills => f.write_str("skills"),
-            Command::Recon => f.write_str("recon"),
+            Command::Recon(ReconScope::Frame) => f.write_str("recon"),
+            Command::Recon(ReconScope::All) => f.write_str("recon all"),
             Command::Map => f.write_str("map"),
             Command::Code(n) => write!(f, "code {n}"),
             Command::ExportHeatmap { path, norm } => {
                 write!(f, "export heatmap {} {}", path_arg(path), norm.name())
             }
             Command::ExportCodebook(p) => write!(f, "export codebook {}", path_arg(p)),
+            Command::Embedding(n) => write!(f, "embedding {n}"),
+            Command::ExportEmbedding(p) => write!(f, "export embedding {}", path_arg(p)),
+            Command::Compare(p) => write!(f, "compare {}", path_arg(p)),
+            Command::ExportCompare(p) => write!(f, "export compare {}", path_arg(p)),
             Command::SaveSnapshot(p) => write!(f, "save snapshot {}", path_arg(p)),
             Command::Status => f.write_str("status"),
             Command::Help(None) => f.write_str("help"),

@@ -63,6 +63,12 @@ pub enum SessionError {
     /// Dataset content the explorer cannot use (corrupt observations, an unknown action).
     #[error("{0}")]
     CorruptData(String),
+    /// `compare PATH` with a checkpoint whose comparison with the loaded one means nothing.
+    #[error("cannot compare: {0}")]
+    Incomparable(String),
+    /// `export compare` before any `compare PATH`.
+    #[error("no comparison to export: `compare PATH` first")]
+    NoCompare,
     /// The skill-word map has no words to draw.
     #[error("the skill-word map is empty (no words outside the stop words)")]
     EmptyMap,

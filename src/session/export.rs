@@ -40,7 +40,7 @@ impl Session {
 
     /// The project's one title scheme (`report::FigureTitle`) for a figure of the loaded
     /// checkpoint and dataset.
-    fn figure_title(&self, what: &str) -> crate::report::FigureTitle {
+    pub(super) fn figure_title(&self, what: &str) -> crate::report::FigureTitle {
         let mut t = crate::report::FigureTitle::new(what);
         if let Some(c) = &self.ckpt {
             t = t
@@ -135,7 +135,7 @@ impl Session {
     }
 }
 
-fn check_png_path(path: &Path) -> R<()> {
+pub(super) fn check_png_path(path: &Path) -> R<()> {
     let ok = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));

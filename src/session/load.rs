@@ -105,6 +105,8 @@ impl Session {
         self.map = None;
         self.code = None;
         self.data_skills = None;
+        self.embedding = None;
+        self.compare = None;
     }
 
     // ---- instruction, sampler ----------------------------------------------------------------

@@ -27,11 +27,14 @@ mod browse;
 pub mod check;
 mod code;
 mod command;
+mod compare;
+mod embedding;
 mod error;
 mod export;
 mod load;
 mod parse;
 mod play;
+mod recon;
 mod reports;
 mod rollout;
 mod spec;
@@ -44,11 +47,16 @@ mod tests;
 
 pub use code::{code_usage, CodeRun, CodeUsage};
 pub use command::{
-    quote, CodeSource, Command, EpisodeTarget, Focus, FrameTarget, SamplerChoice, MAX_DDIM_STEPS,
-    MAX_STEP_COUNT,
+    quote, CodeSource, Command, EpisodeTarget, Focus, FrameTarget, ReconScope, SamplerChoice,
+    MAX_DDIM_STEPS, MAX_STEP_COUNT,
+};
+pub use compare::{CodeMark, CompareExport, CompareReport, CompareSide};
+pub use embedding::{
+    EmbeddingExport, EmbeddingReport, EMBEDDING_SAMPLE, EMBEDDING_SEED, MAX_EMBEDDING_SAMPLE,
 };
 pub use error::SessionError;
 pub use parse::{is_comment, parse, tokenize, Input, ParseError};
+pub use recon::{collapsed, Chance, Nearest, Ranking, ReconGroup, ReconReport, Verdict};
 pub use reports::{
     CodeWords, CodebookExport, EpisodeReport, FrameReport, HeatmapExport, HelpReport, InstrReport,
     LevelReport, LoadCheckpointReport, LoadDataReport, MapSummary, QuitReport, ResetReport,
@@ -57,8 +65,8 @@ pub use reports::{
 pub use rollout::{Replay, Rollout, StepRecord};
 pub use spec::{complete, help_text, CommandSpec, Form, COMMANDS};
 pub use state::{
-    CheckpointInfo, CodebookReport, DataInfo, EpisodeBrowse, EpisodeSummary, MapReport,
-    ReconReport, Session, SessionView,
+    CheckpointInfo, CodebookReport, DataInfo, EpisodeBrowse, EpisodeSummary, MapReport, Session,
+    SessionView,
 };
 pub use view::{heading_arrow, skill_runs, CellView, FrameView, SkillRun};
 pub use worker::{Worker, WorkerEvent};

@@ -3,6 +3,7 @@
 //! [`ParseError`] names what is wrong, with the closest valid word and the command's usage.
 
 use super::command::*;
+use super::embedding::{EMBEDDING_SAMPLE, MAX_EMBEDDING_SAMPLE};
 use super::spec::{spec, COMMANDS};
 use crate::env::babyai::Level;
 use crate::eval::MapNorm;
@@ -426,8 +427,15 @@ pub fn parse(line: &str) -> Result<Command, ParseError> {
             Command::Skills
         }
         "recon" => {
-            no_more(w, 1, name)?;
-            Command::Recon
+            let scope = match w.get(1) {
+                None => ReconScope::Frame,
+                Some(k) => match keyword(k, &["frame", "all"], "a part to decode", name)? {
+                    "all" => ReconScope::All,
+                    _ => ReconScope::Frame,
+                },
+            };
+            no_more(w, 2, name)?;
+            Command::Recon(scope)
         }
         "map" => {
             no_more(w, 1, name)?;
@@ -438,10 +446,34 @@ pub fn parse(line: &str) -> Result<Command, ParseError> {
             no_more(w, 2, name)?;
             Command::Code(n)
         }
+        "embedding" => {
+            let n = match w.get(1) {
+                None => EMBEDDING_SAMPLE,
+                Some(s) => {
+                    let n: usize = number(s, "the number of sampled encoder outputs", name)?;
+                    if n == 0 || n > MAX_EMBEDDING_SAMPLE {
+                        return Err(err(format!("the number of sampled encoder outputs must be between 1 and {MAX_EMBEDDING_SAMPLE}, got {n}"), Some(name)));
+                    }
+                    n
+                }
+            };
+            no_more(w, 2, name)?;
+            Command::Embedding(n)
+        }
+        "compare" => {
+            let path = PathBuf::from(need(w, 1, "the checkpoint PATH to compare with", name)?);
+            no_more(w, 2, name)?;
+            Command::Compare(path)
+        }
         "export" => {
             let what = keyword(
-                need(w, 1, "what to export ('heatmap' or 'codebook')", name)?,
-                &["heatmap", "codebook"],
+                need(
+                    w,
+                    1,
+                    "what to export ('heatmap', 'codebook', 'embedding' or 'compare')",
+                    name,
+                )?,
+                &["heatmap", "codebook", "embedding", "compare"],
                 "something to export",
                 name,
             )?;
@@ -463,7 +495,11 @@ pub fn parse(line: &str) -> Result<Command, ParseError> {
                 Command::ExportHeatmap { path, norm }
             } else {
                 no_more(w, 3, name)?;
-                Command::ExportCodebook(path)
+                match what {
+                    "embedding" => Command::ExportEmbedding(path),
+                    "compare" => Command::ExportCompare(path),
+                    _ => Command::ExportCodebook(path),
+                }
             }
         }
         "save" => {

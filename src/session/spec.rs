@@ -127,8 +127,11 @@ pub const COMMANDS: &[CommandSpec] = &[
     CommandSpec {
         name: "recon",
         aliases: &[],
-        forms: &[f("recon", "decode the rollout's skill sequence back to language")],
-        details: "MSE and cosine between the decoder's output and the instruction's embedding, and the dataset instructions nearest to it by cosine (needs a checkpoint with a skill decoder).",
+        forms: &[
+            f("recon [frame]", "decode the skills up to the shown frame back to language"),
+            f("recon all", "decode every skill of the shown rollout or episode"),
+        ],
+        details: "The skill runs are read in groups of K (the decoder's reconstruction options); the reconstruction is the mean of the groups' decodings. Shows the rank of the instruction among the dataset's instructions beside the chance rank, the five nearest with their cosine deltas, and whether the reconstruction identifies the instruction. A `recon` follows the frame as it is scrubbed (needs a checkpoint with a skill decoder).",
     },
     CommandSpec {
         name: "map",
@@ -143,13 +146,27 @@ pub const COMMANDS: &[CommandSpec] = &[
         details: "The dataset steps with code N in force (as `codebook data` counts them), the episodes and instructions that use it, most steps first, and its runs of consecutive steps (needs a checkpoint with skills and a dataset).",
     },
     CommandSpec {
+        name: "embedding",
+        aliases: &["emb"],
+        forms: &[f("embedding [N]", "2-D PCA of the codebook and N sampled encoder outputs (default 1000)")],
+        details: "Runs the skill encoder over every step of the loaded dataset, keeps a seeded sample (seed 0) of N skill-choosing steps and projects their outputs and the code vectors onto the first two principal axes; reports the variance explained and the codes used and dead (never chosen on the dataset). Needs a checkpoint with skills and a dataset.",
+    },
+    CommandSpec {
+        name: "compare",
+        aliases: &[],
+        forms: &[f("compare PATH", "a second checkpoint beside the loaded one, on the loaded data")],
+        details: "Both checkpoints are measured on the loaded dataset: codes used, perplexity, the words that mark each code (highest lift) and the reconstruction's retrieval against chance. Checkpoints trained on another level than each other or the data, or reading instructions through other text encoders, are refused.",
+    },
+    CommandSpec {
         name: "export",
         aliases: &[],
         forms: &[
             f("export heatmap PATH.png [raw|per-code|per-word]", "write the skill-word map as a PNG"),
             f("export codebook PATH.png", "write the code usage chart as a PNG"),
+            f("export embedding PATH.png", "write the embedding view as a PNG"),
+            f("export compare PATH.png", "write the comparison as a PNG"),
         ],
-        details: "The heatmap defaults to per-code normalisation; `map` is computed first when needed.",
+        details: "The heatmap defaults to per-code normalisation; `map` (or `embedding`) is computed first when needed; `export compare` needs a `compare PATH` first.",
     },
     CommandSpec {
         name: "save",

@@ -5,8 +5,11 @@
 
 use super::code::CodeUsage;
 use super::command::{CodeSource, Command, Focus};
+use super::compare::CompareReport;
+use super::embedding::EmbeddingReport;
 use super::error::{Result as R, SessionError};
 use super::parse::Input;
+use super::recon::ReconReport;
 use super::reports::{HelpReport, LevelReport, QuitReport, ResetReport, SeedReport, ShowReport};
 use super::rollout::{ser_state, Replay, Rollout, StepRecord};
 use super::spec::help_text;
@@ -73,29 +76,6 @@ pub struct CodebookReport {
     pub stats: CodebookStats,
 }
 
-/// `recon`'s figures.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct ReconReport {
-    /// `rollout` or `episode K`.
-    pub source: String,
-    /// The unique consecutive skill sequence.
-    pub sequence: Vec<u32>,
-    /// The part the decoder reads (its first K options).
-    pub decoded: Vec<u32>,
-    /// The text compared against.
-    pub target: String,
-    pub mse: f64,
-    pub cosine: f64,
-    /// Dataset instructions nearest to the reconstruction by cosine.
-    pub nearest: Vec<(String, f64)>,
-    /// Rank of the target among the dataset's instructions (plus the target), 0 = nearest.
-    pub rank: Option<usize>,
-    pub candidates: usize,
-    /// How many options the decoder reads (the model's `recon_options`).
-    #[serde(skip)]
-    pub options: usize,
-}
-
 /// `map`'s result.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MapReport {
@@ -142,6 +122,13 @@ pub struct SessionView {
     pub map: Option<MapReport>,
     /// The last `code N` report (until the next `load`).
     pub code: Option<CodeUsage>,
+    /// The last `embedding` (until the next `load`); not serialised, so transcripts are
+    /// unchanged.
+    #[serde(skip)]
+    pub embedding: Option<EmbeddingReport>,
+    /// The last `compare PATH` (until the next `load`); not serialised.
+    #[serde(skip)]
+    pub compare: Option<CompareReport>,
     pub log: Vec<LogEntry>,
     pub quit: bool,
 }
@@ -182,6 +169,10 @@ pub struct Session {
     pub(super) code: Option<CodeUsage>,
     /// Per-step skills of every dataset episode (checkpoint + data), computed once.
     pub(super) data_skills: Option<Arc<Vec<Vec<SkillId>>>>,
+    /// The last `embedding`.
+    pub(super) embedding: Option<EmbeddingReport>,
+    /// The last `compare PATH`.
+    pub(super) compare: Option<CompareReport>,
     pub(super) log: VecDeque<LogEntry>,
     pub(super) quit: bool,
 }
@@ -215,6 +206,8 @@ impl Session {
             map: None,
             code: None,
             data_skills: None,
+            embedding: None,
+            compare: None,
             log: VecDeque::new(),
             quit: false,
         }
@@ -444,6 +437,8 @@ impl Session {
             recon: self.recon.clone(),
             map: self.map.clone(),
             code: self.code.clone(),
+            embedding: self.embedding.clone(),
+            compare: self.compare.clone(),
             log: self.log.iter().cloned().collect(),
             quit: self.quit,
         }
@@ -531,6 +526,26 @@ impl Session {
         cmd: Command,
         on_progress: &mut dyn FnMut(&Progress) -> bool,
     ) -> R<(Vec<String>, Value)> {
+        // A kept `recon` follows the frame, episode or rollout shown (see `recon.rs`).
+        let moves = matches!(
+            cmd,
+            Command::Step(_)
+                | Command::Run
+                | Command::Episode(_)
+                | Command::Frame(_)
+                | Command::Show(_)
+        );
+        let follow = self.recon.as_ref().filter(|_| moves).map(|r| r.scope);
+        let out = self.dispatch_command(cmd, on_progress);
+        self.follow_recon(follow);
+        out
+    }
+
+    fn dispatch_command(
+        &mut self,
+        cmd: Command,
+        on_progress: &mut dyn FnMut(&Progress) -> bool,
+    ) -> R<(Vec<String>, Value)> {
         match cmd {
             Command::LoadCheckpoint(p) => report(&self.load_checkpoint(&p)?),
             Command::LoadData(p) => report(&self.load_data(&p, on_progress)?),
@@ -578,13 +593,17 @@ impl Session {
             }
             Command::Codebook(src) => report(&self.codebook(src, on_progress)?),
             Command::Skills => report(&self.skills()),
-            Command::Recon => report(&self.recon()?),
+            Command::Recon(scope) => report(&self.recon(scope)?),
             Command::Map => report(&self.map(on_progress)?),
             Command::Code(n) => report(&self.code(n, on_progress)?),
             Command::ExportHeatmap { path, norm } => {
                 report(&self.export_heatmap(&path, norm, on_progress)?)
             }
             Command::ExportCodebook(p) => report(&self.export_codebook(&p, on_progress)?),
+            Command::Embedding(n) => report(&self.embedding(n)?),
+            Command::ExportEmbedding(p) => report(&self.export_embedding(&p)?),
+            Command::Compare(p) => report(&self.compare(&p)?),
+            Command::ExportCompare(p) => report(&self.export_compare(&p)?),
             Command::SaveSnapshot(p) => report(&self.save_snapshot(&p)?),
             Command::Status => report(&self.status()),
             Command::Help(t) => report(&HelpReport {

@@ -382,7 +382,7 @@ impl RunLock {
             let holder: Option<i32> = text.trim().parse().ok();
             match held {
                 Ok(()) => {}
-                Err(e) if e.raw_os_error() == Some(libc::EWOULDBLOCK) => {
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                     return Err(TrainError::Mismatch(format!(
                         "{} is being trained into by another process ({}; lock {}); wait for it to finish or choose another --out",
                         run.display(),

@@ -226,6 +226,7 @@ fn check_saveable(
     for (what, v) in [
         ("total", total),
         ("diffusion", l.ddpm),
+        ("action", l.action_ce.unwrap_or(0.0)),
         ("reconstruction", l.recon),
         ("commitment", l.commit),
         ("codebook", l.codebook),
@@ -520,6 +521,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             for (what, v) in [
                 ("total", report.total),
                 ("diffusion", report.ddpm),
+                ("action", report.action_ce.unwrap_or(0.0)),
                 ("reconstruction", report.recon),
                 ("commitment", report.commit),
                 ("codebook", report.codebook),
@@ -536,7 +538,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
             iteration += 1;
             batch_in_epoch += 1;
             if iteration % cfg.log_every == 0 || iteration == 1 || !report.reinit.is_empty() {
-                let line = serde_json::json!({
+                let mut line = serde_json::json!({
                     "iteration": iteration,
                     "epoch": epoch,
                     "transitions": batch.len(),
@@ -553,6 +555,10 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
                     "mean_run_length": report.mean_run_length,
                     "reinit": report.reinit,
                 });
+                // The Decision Transformer's behaviour loss (its `ddpm` is 0).
+                if let Some(ce) = report.action_ce {
+                    line["action_ce"] = ce.into();
+                }
                 metrics.write_line(&line)?;
             }
             let p = Progress {

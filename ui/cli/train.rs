@@ -174,14 +174,10 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
             pb.set_length(p.total_iterations);
         }
         pb.set_position(p.iteration);
+        let (behaviour, b) = behaviour_loss(&p.report);
         pb.set_message(format!(
-            "ep {} loss {:.4} ddpm {:.4} recon {:.4} codes {} run {:.2}",
-            p.epoch,
-            p.report.total,
-            p.report.ddpm,
-            p.report.recon,
-            p.report.codes_used,
-            p.report.mean_run_length
+            "ep {} loss {:.4} {behaviour} {b:.4} recon {:.4} codes {} run {:.2}",
+            p.epoch, p.report.total, p.report.recon, p.report.codes_used, p.report.mean_run_length
         ));
     })?;
     pb.finish_and_clear();
@@ -195,10 +191,20 @@ pub fn run(a: TrainArgs) -> Result<ExitCode> {
         a.out.join("metrics.jsonl").display()
     );
     if let Some(l) = &summary.last {
+        let (behaviour, b) = behaviour_loss(l);
         println!(
-            "last step: loss {:.4}  ddpm {:.4}  recon {:.4}  commit {:.4}  codes used {}  perplexity {:.2}  MI {:.3} bits (relative temperature: {:.3} bits)",
-            l.total, l.ddpm, l.recon, l.commit, l.codes_used, l.perplexity, l.mi_bits, l.mi_relative_bits
+            "last step: loss {:.4}  {behaviour} {b:.4}  recon {:.4}  commit {:.4}  codes used {}  perplexity {:.2}  MI {:.3} bits (relative temperature: {:.3} bits)",
+            l.total, l.recon, l.commit, l.codes_used, l.perplexity, l.mi_bits, l.mi_relative_bits
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The policy's loss and its name: the diffusion loss, or a Decision Transformer's action
+/// cross-entropy.
+fn behaviour_loss(r: &lcsd::model::StepReport) -> (&'static str, f32) {
+    match r.action_ce {
+        Some(ce) => ("action", ce),
+        None => ("ddpm", r.ddpm),
+    }
 }

@@ -6,6 +6,10 @@ pub mod app;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_emb;
+#[cfg(test)]
+mod tests_recon;
+#[cfg(test)]
 mod tests_views;
 
 use anyhow::{anyhow, Result};

@@ -491,6 +491,13 @@ fn every_key_of_the_table_works_in_the_gui_and_its_help_item4() {
                     b.key
                 );
             }
+            Action::Edit(text) => {
+                assert_eq!(h.state().command.text(), text, "{:?}", b.key);
+                assert_eq!(r.lines.len(), lines, "{:?} runs no command", b.key);
+            }
+            // On a view of one frame playing stops at once, sending nothing (see
+            // `space_plays_and_pauses_the_frames_item12emb`).
+            Action::PlayPause => assert_eq!(r.lines.len(), lines, "{:?}", b.key),
             other => panic!("{:?}: the GUI has no {other:?} key", b.key),
         }
         n += 1;

@@ -12,6 +12,7 @@
 use super::help;
 use super::layout::{layout, Panel};
 use super::panels::{codebook_bars, shown_skills, skills_strip};
+use super::views::Overlay;
 use super::widgets::{bar_at, timeline_at};
 use lcsd::frontend::editor::{HistoryFile, LineEditor};
 use lcsd::frontend::keys::{self, Action, Front, Key};
@@ -100,6 +101,11 @@ pub struct App {
     /// The file the command history is kept in, and the last problem saving it.
     pub history: Option<HistoryFile>,
     pub notice: Option<String>,
+    /// The full view open over the panels (`embedding`, `compare`), if any.
+    pub overlay: Option<Overlay>,
+    /// Playing the frames (Space), and when the last `frame +1` was sent.
+    pub playing: bool,
+    pub play_last: Option<Instant>,
     pub quit: bool,
     worker: Worker,
 }
@@ -147,6 +153,9 @@ impl App {
             screen: Rect::new(0, 0, 80, 24),
             history,
             notice: None,
+            overlay: None,
+            playing: false,
+            play_last: None,
             quit: false,
             worker,
         }
@@ -221,6 +230,9 @@ impl App {
                 if self.view.quit {
                     self.quit = true;
                 }
+                if let Some(o) = Overlay::opened_by(&outcome) {
+                    self.overlay = Some(o);
+                }
                 if let (true, Some(n)) = (outcome.is_ok(), outcome.command.strip_prefix("code ")) {
                     self.selected_code = n.trim().parse().ok();
                 }
@@ -253,6 +265,10 @@ impl App {
                     KeyCode::BackTab => self.focus = self.focus.cycle(true),
                     KeyCode::Char('z') if k.modifiers.is_empty() => {
                         self.maximised = !self.maximised
+                    }
+                    // Esc closes an open view (when nothing runs that it would cancel).
+                    KeyCode::Esc if self.overlay.is_some() && self.running.is_none() => {
+                        self.overlay = None
                     }
                     _ => {
                         let b = keys::lookup(Front::Tui, key?)?;
@@ -306,6 +322,11 @@ impl App {
                 }
                 _ => {}
             }
+            return;
+        }
+        // A click closes an open view (the panels under it are not clicked through).
+        if self.overlay.is_some() && matches!(m.kind, MouseEventKind::Down(_)) {
+            self.overlay = None;
             return;
         }
         let a = layout(self.screen, self);
@@ -374,6 +395,7 @@ impl App {
                 self.help = true;
                 self.help_scroll = 0;
             }
+            Action::PlayPause => self.toggle_play(),
             Action::ScrollBack => self.log_scroll += 5,
             Action::ScrollForward => self.log_scroll = self.log_scroll.saturating_sub(5),
             Action::Quit => {

@@ -31,13 +31,21 @@ pub fn draw(f: &mut Frame, app: &App) {
         }
         let focused = p == app.focus;
         if folded {
-            draw_folded(buf, r, p, focused);
+            let note = (p == Panel::Recon)
+                .then(|| super::recon::folded_note(app))
+                .flatten();
+            draw_folded(buf, r, p, focused, note.as_deref());
         } else {
             draw_panel(buf, r, app, p, focused);
             if focused {
                 zoom_tag(buf, r, app.maximised);
             }
         }
+    }
+    if let Some(o) = app.overlay {
+        let top = a.header.y + a.header.height;
+        let body = Rect::new(area.x, top, area.width, a.command.y.saturating_sub(top));
+        super::views::draw(buf, body, app, o);
     }
     let cursor = draw_command(buf, a.command, app);
     draw_footer(buf, a.footer, app);
@@ -53,16 +61,17 @@ pub fn draw(f: &mut Frame, app: &App) {
 }
 
 /// A panel with no room: its title on one row, so it can be found, focused and maximised.
-fn draw_folded(buf: &mut Buffer, r: Rect, p: Panel, focused: bool) {
+/// `note` (the reconstruction's verdict) takes the place of "(folded)".
+fn draw_folded(buf: &mut Buffer, r: Rect, p: Panel, focused: bool, note: Option<&str>) {
     let style = if focused {
         Style::new().fg(Color::Black).bg(ACCENT)
     } else {
         Style::new().fg(DIM)
     };
-    let text = if focused {
-        format!("▶ {} · folded: z maximises ", p.title())
-    } else {
-        format!("▸ {} (folded) ", p.title())
+    let text = match (focused, note) {
+        (true, _) => format!("▶ {} · folded: z maximises ", p.title()),
+        (false, Some(n)) => format!("▸ {} {n} ", p.title()),
+        (false, None) => format!("▸ {} (folded) ", p.title()),
     };
     let fill = "─".repeat(r.width as usize);
     buf.set_stringn(r.x, r.y, &fill, r.width as usize, Style::new().fg(DIM));

@@ -19,11 +19,17 @@ pub mod draw;
 mod help;
 pub mod layout;
 mod panels;
+mod recon;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_recon;
+#[cfg(test)]
 mod tests_screen;
+#[cfg(test)]
+mod tests_views;
 mod theme;
+mod views;
 mod widgets;
 
 use anyhow::{Context, Result};
@@ -126,6 +132,7 @@ fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<
             return Ok(Some(sig));
         }
         app.pump();
+        app.tick();
         if app.quit {
             return Ok(None);
         }
@@ -133,7 +140,7 @@ fn event_loop(terminal: &mut ratatui::DefaultTerminal, app: &mut App) -> Result<
         app.screen = Rect::new(0, 0, size.width, size.height);
         terminal.draw(|f| draw::draw(f, app))?;
         // Poll briefly so the spinner and live frames move while the worker is busy.
-        let wait = if app.busy() { 50 } else { 200 };
+        let wait = if app.busy() || app.playing { 50 } else { 200 };
         if event::poll(Duration::from_millis(wait))? {
             on_event(app, event::read()?);
             // Handle a burst of events (e.g. pasted text) before drawing again.

@@ -21,7 +21,7 @@ pub fn draw_panel(buf: &mut Buffer, area: Rect, app: &App, p: Panel, focused: bo
         Panel::Instruction => draw_instruction(buf, area, app, focused),
         Panel::Codebook => draw_codebook(buf, area, app, focused),
         Panel::Skills => draw_skills(buf, area, app, focused),
-        Panel::Recon => draw_recon(buf, area, app, focused),
+        Panel::Recon => super::recon::draw_recon(buf, area, app, focused),
         Panel::Log => draw_log(buf, area, app, focused),
     }
 }
@@ -368,104 +368,6 @@ pub fn shown_skills(app: &App) -> Vec<Option<u32>> {
         },
         _ => v.rollout_steps.iter().map(|s| s.skill).collect(),
     }
-}
-
-fn draw_recon(buf: &mut Buffer, area: Rect, app: &App, focused: bool) {
-    if area.is_empty() {
-        return;
-    }
-    let block = panel("Reconstruction", focused);
-    let inner = block.inner(area);
-    block.render(area, buf);
-    let Some(r) = &app.view.recon else {
-        Paragraph::new(Line::styled(
-            "press d (or type `recon`) to decode the skill sequence back to language",
-            Style::new().fg(DIM),
-        ))
-        .wrap(Wrap { trim: true })
-        .render(inner, buf);
-        return;
-    };
-    let seq: Vec<Span> = r
-        .decoded
-        .iter()
-        .enumerate()
-        .flat_map(|(i, &k)| {
-            let mut v = Vec::new();
-            if i > 0 {
-                v.push(Span::styled(" → ", Style::new().fg(DIM)));
-            }
-            v.push(Span::styled(
-                format!("skill {k}"),
-                Style::new().fg(skill_color(k)).add_modifier(Modifier::BOLD),
-            ));
-            v
-        })
-        .collect();
-    let mut lines = vec![
-        Line::from(
-            [
-                vec![Span::styled(
-                    format!("{}: ", r.source),
-                    Style::new().fg(DIM),
-                )],
-                seq,
-                vec![Span::styled(
-                    format!(
-                        "  ({} runs, decoder reads {})",
-                        r.sequence.len(),
-                        r.decoded.len()
-                    ),
-                    Style::new().fg(DIM),
-                )],
-            ]
-            .concat(),
-        ),
-        Line::from(vec![
-            Span::styled("vs ", Style::new().fg(DIM)),
-            Span::styled(r.target.clone(), Style::new().fg(WARN)),
-        ]),
-        Line::from(vec![
-            Span::raw(format!("MSE {:.5} · cosine ", r.mse)),
-            Span::styled(
-                format!("{:.3}", r.cosine),
-                Style::new().fg(if r.cosine > 0.9 {
-                    OK
-                } else if r.cosine > 0.7 {
-                    WARN
-                } else {
-                    BAD
-                }),
-            ),
-            Span::raw(match r.rank {
-                Some(k) => format!(" · rank {} of {}", k + 1, r.candidates),
-                None => String::new(),
-            }),
-        ]),
-    ];
-    if !r.nearest.is_empty() {
-        lines.push(Line::styled(
-            "nearest dataset instructions",
-            Style::new().fg(DIM),
-        ));
-        for (t, s) in &r.nearest {
-            let own = *t == r.target;
-            lines.push(Line::from(vec![
-                Span::styled(format!(" {s:.3} "), Style::new().fg(DIM)),
-                Span::styled(
-                    t.clone(),
-                    if own {
-                        Style::new().fg(OK).add_modifier(Modifier::BOLD)
-                    } else {
-                        Style::new()
-                    },
-                ),
-            ]));
-        }
-    }
-    Paragraph::new(lines)
-        .wrap(Wrap { trim: false })
-        .render(inner, buf);
 }
 
 /// Word-wraps `s` to `w` columns; continuation lines start with `indent` spaces. Words longer

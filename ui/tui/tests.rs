@@ -10,7 +10,7 @@ use super::widgets::{bar_slots, timeline_cells};
 use lcsd::eval::codebook_stats;
 use lcsd::frontend::editor::HistoryFile;
 use lcsd::frontend::keys::{self, Action, Front, Key};
-use lcsd::session::{heading_arrow, CodeSource, CodebookReport, ReconReport, Session};
+use lcsd::session::{heading_arrow, CodeSource, CodebookReport, Session};
 use ratatui::backend::TestBackend;
 use ratatui::crossterm::event::{
     KeyCode, KeyEvent, KeyModifiers, MouseButton, MouseEvent, MouseEventKind,
@@ -106,21 +106,7 @@ fn rich_app() -> App {
         source: CodeSource::Data,
         stats: codebook_stats(&(0..20).map(|i| (i * 7 % 5) as u64).collect::<Vec<_>>()),
     });
-    app.view.recon = Some(ReconReport {
-        source: "rollout".into(),
-        sequence: vec![3, 7, 3, 12],
-        decoded: vec![3, 7, 3],
-        target: "go to the red ball".into(),
-        mse: 0.001,
-        cosine: 0.93,
-        nearest: vec![
-            ("go to the red ball".into(), 0.93),
-            ("go to a ball".into(), 0.9),
-        ],
-        rank: Some(0),
-        candidates: 2,
-        options: 3,
-    });
+    app.view.recon = Some(super::recon::sample_report());
     app.line
         .set("load checkpoint some/long/path/that/does/not/fit");
     app
@@ -151,7 +137,7 @@ fn any_size_draws_without_panicking() {
     }
     let screen = render(&rich_app(), 160, 50);
     assert!(
-        screen.contains("MSE 0.00100 · cosine 0.930 · rank 1 of 2"),
+        screen.contains("≈ close · rank 2 of 89 · chance rank 45"),
         "{screen}"
     );
 }
@@ -349,6 +335,7 @@ fn every_key_of_the_table_works_and_is_in_the_help_item4() {
         app.line.clear();
         app.quit = false;
         app.help = false;
+        app.playing = false;
         app.log_scroll = 5;
         let before = app.outcomes.len();
         assert_eq!(app.on_key(event_of(b.key)), Some(b.action), "{:?}", b.key);
@@ -373,6 +360,7 @@ fn every_key_of_the_table_works_and_is_in_the_help_item4() {
             Action::ScrollForward => assert_eq!(app.log_scroll, 0),
             // Nothing runs to be cancelled; the handler reached it (checked above).
             Action::Cancel => {}
+            Action::PlayPause => assert!(app.playing),
         }
         if !matches!(b.action, Action::Line(_)) {
             assert_eq!(app.outcomes.len(), before, "{:?} runs no command", b.key);

@@ -77,7 +77,7 @@ fn check(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
 
 #[test]
 fn fused_gradients_match_candle_autograd() {
-    for m in Method::ALL {
+    for m in Method::DIFFUSION {
         for threads in [1, 2] {
             let cfg = tiny_config(m);
             let batch = tiny_batch(&cfg, 4);
@@ -196,7 +196,7 @@ fn trajectory_split() {
 /// refuses it.
 #[test]
 fn the_snapshot_names_every_layer_the_kernels_read_item5() {
-    for m in Method::ALL {
+    for m in Method::DIFFUSION {
         for every in [true, false] {
             let mut cfg = tiny_config(m);
             cfg.condition_every_block = every;

@@ -10,6 +10,8 @@ use super::ModelError;
 use super::{Batch, Method, Model, ModelConfig, NoiseDraw, SkillTracker};
 use candle_core::{Device, Tensor, Var};
 
+mod dt;
+mod dt_model;
 mod layout;
 
 type R<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -35,6 +37,14 @@ pub(crate) fn tiny_config(method: Method) -> ModelConfig {
     cfg.optim.lr_policy = 3e-3;
     cfg.optim.lr_skill = 3e-3;
     cfg.reinit.every = 5;
+    cfg.dt = super::dt::DtConfig {
+        context: 4,
+        hidden: 16,
+        layers: 1,
+        heads: 2,
+        dropout: 0.1,
+        max_timestep: 32,
+    };
     cfg
 }
 
@@ -370,7 +380,8 @@ fn same_seed_same_weights_and_losses() -> R {
 
 #[test]
 fn training_reduces_the_loss_for_every_preset() -> R {
-    for m in Method::ALL {
+    // The DT presets: `dt::dt_training_reduces_the_action_loss_for_every_dt_preset_item4`.
+    for m in Method::DIFFUSION {
         let cfg = tiny_config(m);
         let mut model = Model::init(&cfg, 3)?;
         let mut opt = model.optimizer()?;
@@ -592,10 +603,17 @@ fn bad_configs_and_batches_are_errors() -> R {
     cfg.denoiser_widths = vec![32, 16, 8];
     assert!(cfg.validate().is_err());
     assert!(ModelConfig::from_toml("methd = \"lcsd\"").is_err());
-    let c = ModelConfig::from_toml("method = \"lisa\"\nnum_codes = 30\n[reinit]\nevery = 7\n")?;
+    let c = ModelConfig::from_toml(
+        "method = \"diffusion-lisa\"\nnum_codes = 30\n[reinit]\nevery = 7\n",
+    )?;
     assert_eq!(
         (c.method, c.num_codes, c.reinit.every),
         (Method::DiffusionLisa, 30, 7)
+    );
+    // `lisa` is no alias of `diffusion-lisa` any more: it is the Decision-Transformer LISA.
+    assert_eq!(
+        ModelConfig::from_toml("method = \"lisa\"")?.method,
+        Method::Lisa
     );
     let s = toml::to_string(&ModelConfig::reference_workload())?;
     assert_eq!(

@@ -8,11 +8,14 @@
 //! A command typed into the GUI's command line does exactly what it does in a script.
 
 pub mod backend;
+mod compare;
 mod console;
+pub mod embedding;
 pub mod grid;
 pub mod heatmap;
 pub mod help;
 mod panels;
+mod recon;
 
 pub use backend::{Backend, Event};
 
@@ -109,6 +112,8 @@ pub struct LcsdApp {
     /// The timeline's labels (run codes and step numbers) and where they were drawn.
     pub timeline_labels: Vec<(String, egui::Rect)>,
     show_help: bool,
+    /// The embedding and comparison windows.
+    pub views: embedding::Views,
     /// A note shown in the header (e.g. the web page's loading state).
     pub banner: Option<String>,
     styled: bool,
@@ -153,6 +158,7 @@ impl LcsdApp {
             heat: None,
             timeline_labels: Vec::new(),
             show_help: false,
+            views: embedding::Views::default(),
             banner: None,
             styled: false,
             quit: false,
@@ -223,6 +229,12 @@ impl LcsdApp {
                 // The report of a `code N` about the code still selected (one about a code no
                 // longer selected is stale).
                 if let Some(n) = outcome.command.strip_prefix("code ") {
+                    // A typed `code N` (nothing queued after it) selects N as a click does.
+                    let typed = n.parse().ok().filter(|_| outcome.is_ok() && !self.busy());
+                    if typed.is_some() && typed != self.selected_code {
+                        self.clear_word();
+                        self.selected_code = typed;
+                    }
                     if n.parse().ok() == self.selected_code {
                         self.code_usage = Some(match &self.view.code {
                             Some(u) if outcome.is_ok() => Ok(u.clone()),
@@ -236,6 +248,7 @@ impl LcsdApp {
                 if self.view.quit {
                     self.quit = true;
                 }
+                embedding::on_outcome(self, &outcome);
                 self.outcomes.push(outcome);
             }
         }
@@ -389,7 +402,7 @@ impl LcsdApp {
                     .show(&mut cols[1], |ui| {
                         panels::timeline(self, ui);
                         ui.add_space(8.0);
-                        panels::recon(self, ui);
+                        recon::panel(self, ui);
                         ui.add_space(8.0);
                         heatmap::heatmap(self, ui);
                     });
@@ -399,6 +412,7 @@ impl LcsdApp {
         if self.show_help {
             help::window(ui.ctx(), &mut self.show_help);
         }
+        embedding::windows(self, ui.ctx());
         if self.quit {
             ui.ctx().send_viewport_cmd(egui::ViewportCommand::Close);
         }
@@ -437,6 +451,10 @@ impl LcsdApp {
             Action::Edit(text) => self.command.set(text),
             Action::Cancel => self.backend.cancel(),
             Action::Help => self.show_help = true,
+            Action::PlayPause => {
+                self.playing = !self.playing;
+                self.play_last = f64::NEG_INFINITY;
+            }
             Action::Quit => self.submit("quit"),
             // The log scrolls with the wheel and its scroll bar.
             Action::ScrollBack | Action::ScrollForward => {}

@@ -1,12 +1,12 @@
 //! The analysis panels: codebook usage (an egui_plot bar chart), the clicked code's instructions
-//! and dataset steps, the skill timeline with its legend and the reconstruction (the skill-word
-//! heatmap is in [`super::heatmap`]). They read the session's view and turn clicks into command
-//! lines; none of them changes the session.
+//! and dataset steps, the skill timeline with its legend (the reconstruction is in
+//! [`super::recon`], the skill-word heatmap in [`super::heatmap`]). They read the session's view
+//! and turn clicks into command lines; none of them changes the session.
 
 use super::{skill_color, LcsdApp, ACCENT, BAD, DIM, OK, WARN};
 use egui::{pos2, vec2, Color32, CornerRadius, FontId, Rect, RichText, Sense, Stroke, Ui};
 use egui_plot::{Bar, BarChart, MarkerShape, Plot, PlotPoint, Points};
-use lcsd::session::{skill_runs, Focus};
+use lcsd::session::{collapsed, skill_runs, Focus};
 
 pub(super) fn section(ui: &mut Ui, title: &str, add: impl FnOnce(&mut Ui)) {
     egui::Frame::group(ui.style())
@@ -536,95 +536,15 @@ pub fn timeline(app: &mut LcsdApp, ui: &mut Ui) {
     }
 }
 
+/// `items` joined by arrows, with at most `max / 2` at each end and the count left out between.
 fn abbreviate(items: &[String], max: usize) -> String {
-    if items.len() <= max {
-        return items.join(" → ");
+    let (head, hidden, tail) = collapsed(items, max / 2);
+    if hidden == 0 {
+        return head.join(" → ");
     }
     format!(
-        "{} → … → {}",
-        items[..max / 2].join(" → "),
-        items[items.len() - max / 2..].join(" → ")
+        "{} → … {hidden} more … → {}",
+        head.join(" → "),
+        tail.join(" → ")
     )
-}
-
-/// The reconstruction: MSE and cosine to the instruction, the nearest dataset instructions.
-pub fn recon(app: &mut LcsdApp, ui: &mut Ui) {
-    let mut go = false;
-    section(ui, "Reconstruction", |ui| {
-        match &app.view.recon {
-            None => {
-                ui.label(
-                    RichText::new(
-                        "Decode the rollout's skill sequence back into the language embedding.",
-                    )
-                    .color(DIM),
-                );
-            }
-            Some(r) => {
-                ui.label(
-                    RichText::new(format!(
-                        "{}: skills {}",
-                        r.source,
-                        r.sequence
-                            .iter()
-                            .map(|k| format!("z{k}"))
-                            .collect::<Vec<_>>()
-                            .join(" → ")
-                    ))
-                    .monospace(),
-                );
-                if r.decoded.len() < r.sequence.len() {
-                    ui.label(
-                        RichText::new(format!(
-                            "the decoder reads the first {}: {}",
-                            r.decoded.len(),
-                            r.decoded
-                                .iter()
-                                .map(|k| format!("z{k}"))
-                                .collect::<Vec<_>>()
-                                .join(" → ")
-                        ))
-                        .monospace()
-                        .color(DIM),
-                    );
-                }
-                ui.label(format!("vs \"{}\"", r.target));
-                ui.horizontal(|ui| {
-                    ui.label(RichText::new(format!("MSE {:.5}", r.mse)).strong());
-                    ui.label(RichText::new(format!("cosine {:.3}", r.cosine)).strong());
-                    if let Some(k) = r.rank {
-                        let c = if k == 0 { OK } else { WARN };
-                        ui.label(
-                            RichText::new(format!("rank {} of {}", k + 1, r.candidates)).color(c),
-                        );
-                    }
-                });
-                if !r.nearest.is_empty() {
-                    ui.label(RichText::new("nearest dataset instructions").strong());
-                    for (t, s) in &r.nearest {
-                        ui.horizontal(|ui| {
-                            ui.add(
-                                egui::ProgressBar::new(s.clamp(0.0, 1.0) as f32)
-                                    .desired_width(90.0)
-                                    .text(format!("{s:.3}")),
-                            );
-                            let text = RichText::new(t);
-                            let text = if *t == r.target {
-                                text.color(OK).strong()
-                            } else {
-                                text
-                            };
-                            ui.add(egui::Label::new(text).wrap());
-                        });
-                    }
-                }
-            }
-        }
-        if ui.button("Decode skills (recon)").clicked() {
-            go = true;
-        }
-    });
-    if go {
-        app.submit("recon");
-    }
 }
