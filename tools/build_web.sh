@@ -33,8 +33,9 @@ dir=$profile
 out=target/web
 rm -rf "$out"
 mkdir -p "$out"
+# Cargo's output is under CARGO_TARGET_DIR when it is set (CI keeps it outside the clone).
 wasm-bindgen --target web --no-typescript --out-dir "$out" \
-  "target/wasm32-unknown-unknown/$dir/lcsd_web.wasm"
+  "${CARGO_TARGET_DIR:-target}/wasm32-unknown-unknown/$dir/lcsd_web.wasm"
 cp ui/web/index.html "$out/"
 ls -l "$out"
 echo "build_web: done; serve it with: lcsd serve   (then open http://127.0.0.1:8080/)"
