@@ -270,14 +270,7 @@ impl Policy {
         text: &Tensor,
         trackers: &mut [SkillTracker],
     ) -> Result<Act> {
-        let b = obs.dims()[0];
-        if trackers.len() != b || text.dims()[0] != b {
-            return Err(ModelError::Batch(format!(
-                "{b} observations, {} text rows, {} trackers",
-                text.dims()[0],
-                trackers.len()
-            )));
-        }
+        let b = batch_size(obs, text, trackers)?;
         let (cond, skills) = self.condition(obs, text, trackers)?;
         let (s, a) = (self.cfg.state_dim, self.cfg.action.dim());
         let c = cond.dims()[1];
@@ -382,14 +375,7 @@ impl Policy {
             } => (time, denoiser, schedule),
             Head::Dt(dt) => return self.act_dt(dt, obs, text, trackers),
         };
-        let b = obs.dims()[0];
-        if trackers.len() != b || text.dims()[0] != b {
-            return Err(ModelError::Batch(format!(
-                "{b} observations, {} text rows, {} trackers",
-                text.dims()[0],
-                trackers.len()
-            )));
-        }
+        let b = batch_size(obs, text, trackers)?;
         let (cond, skills) = self.condition(obs, text, trackers)?;
         let a = self.cfg.action.dim();
         let th = self.cfg.time_hidden;
@@ -427,4 +413,17 @@ impl Policy {
             raw,
         })
     }
+}
+
+/// The batch size of one `act` call: observations, text rows and trackers must agree.
+fn batch_size(obs: &Tensor, text: &Tensor, trackers: &[SkillTracker]) -> Result<usize> {
+    let b = obs.dims()[0];
+    if trackers.len() != b || text.dims()[0] != b {
+        return Err(ModelError::Batch(format!(
+            "{b} observations, {} text rows, {} trackers",
+            text.dims()[0],
+            trackers.len()
+        )));
+    }
+    Ok(b)
 }
