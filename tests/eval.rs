@@ -572,10 +572,7 @@ fn rephrasing_changes_the_policy_input_not_the_mission() {
     assert!(first["instruction"].as_str().unwrap().starts_with("go to "));
     assert!(first["rephrased"].as_str().unwrap().starts_with("walk to "));
     // The shipped example parses and rephrases BabyAI's verbs and nouns.
-    let shipped = Rephrase::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/rephrase-babyai.txt"),
-    )
-    .unwrap();
+    let shipped = Rephrase::load(&common::root().join("sample_data/rephrase-babyai.txt")).unwrap();
     assert_eq!(
         shipped.apply("pick up the red ball after you put the box next to the door"),
         "grab the red sphere once you place the crate beside the gate"

@@ -297,7 +297,7 @@ fn cells_land_as_rows_and_are_not_redone() {
 
 #[test]
 fn first_session_results_render_with_their_protocol() {
-    let v1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/experiment/v1");
+    let v1 = common::root().join("docs/experiment/v1");
     let o = ok(&[
         "experiment",
         "table",
@@ -375,4 +375,69 @@ fn an_interrupted_training_run_resumes_from_its_checkpoint() {
         run_dir,
         "the row names the run folder"
     );
+}
+
+/// Issue 13 item 4: a Decision-Transformer cell trains like the others and is evaluated once
+/// (it acts by argmax, whatever the protocol's samplers): one evaluation under the slug
+/// `argmax`, named "argmax (DT)", shown in the first sampler's columns of the table, none in
+/// the second's.
+#[test]
+fn a_decision_transformer_cell_is_evaluated_once_item4() {
+    let dir = tempfile::tempdir().unwrap();
+    let proto = dir.path().join("protocol.toml");
+    let dt = PROTOCOL
+        .replace("random_floor = true", "random_floor = false")
+        .replace("method = \"lang-diffusion\"", "method = \"lang-dt\"");
+    std::fs::write(&proto, dt).unwrap();
+    let results = dir.path().join("results.jsonl");
+    let work = dir.path().join("work");
+    let o = ok(&[
+        "experiment",
+        "run",
+        "--protocol",
+        p(&proto),
+        "--results",
+        p(&results),
+        "--out",
+        p(&work),
+        "--threads",
+        "2",
+        "--only",
+        "GoToLocal:lang-dt:0",
+    ]);
+    assert!(text(&o).contains("argmax (DT)"), "{}", text(&o));
+    let r = rows(&results);
+    assert_eq!(r.len(), 1);
+    assert_eq!(r[0]["method"], "lang-dt");
+    let evals = r[0]["eval"].as_array().unwrap();
+    assert_eq!(evals.len(), 1, "{evals:?}");
+    assert_eq!(evals[0]["sampler"], "argmax");
+    assert_eq!(evals[0]["name"], "argmax (DT)");
+    assert_eq!(evals[0]["episodes"], 4);
+    assert!(evals[0]["codes_used"].is_null());
+
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto),
+    ]);
+    let t = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        t.contains("act by the argmax of their logits")
+            && t.contains("shown in the DDIM-2 columns"),
+        "{t}"
+    );
+    let line = t
+        .lines()
+        .find(|l| l.starts_with("| GoToLocal | Lang+DT |"))
+        .unwrap_or_else(|| panic!("no Lang+DT row in\n{t}"));
+    let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+    // level, method, paper, DDIM-2 level / LISA cap, DDPM-10 level / LISA cap, seeds, episodes.
+    let pct = |c: &str| c.parse::<f64>().ok();
+    assert!(pct(cells[4]).is_some() && pct(cells[5]).is_some(), "{line}");
+    assert_eq!((cells[6], cells[7]), ("-", "-"), "{line}");
+    assert_eq!(cells[8], "1/1", "{line}");
 }

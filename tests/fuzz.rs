@@ -97,9 +97,7 @@ fn fuzz_seed() -> u64 {
 }
 
 fn corpus_dir(target: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fuzz-corpus")
-        .join(target)
+    repo_root().join("tests/fuzz-corpus").join(target)
 }
 
 /// Where a long run saves what it finds: `TARGET_DIR/fuzz-found/NAME/`.
@@ -1207,8 +1205,15 @@ fn first_line(e: impl std::fmt::Display) -> String {
     s.lines().next().unwrap_or("").to_string()
 }
 
+/// The repository's root (these tests belong to the binary's package, `ui/`, one folder below).
+fn repo_root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("ui/ has a parent")
+}
+
 fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+    repo_root().join(p)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1966,7 +1971,7 @@ fn script_harness() -> Harness {
     let out = t.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
     let ckpt = repo("sample_data/ckpt-gotoseq");
-    let repo_dir = env!("CARGO_MANIFEST_DIR");
+    let repo_dir = repo_root().to_str().expect("a UTF-8 repository path");
     Harness::new(
         t,
         Box::new(move |b| {

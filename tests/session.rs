@@ -15,7 +15,7 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 fn sample_data() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100")
+    common::root().join("sample_data/gotoseq-100")
 }
 
 /// A run folder trained for a few iterations (shared by the tests of this file; retrained in a
@@ -720,7 +720,7 @@ fn cpu_fingerprint() -> String {
 /// is reported as not applicable. `LCSD_BLESS=1` rewrites the golden files (review the diff).
 #[test]
 fn golden_headless_transcript_on_the_sample_data() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = common::root();
     let dir = root.join("tests/fixtures/golden");
     let out = Proc::new(env!("CARGO_BIN_EXE_lcsd"))
         .current_dir(root)
@@ -794,7 +794,7 @@ fn golden_headless_transcript_on_the_sample_data() {
 /// text and JSON; a code the checkpoint does not have is an error naming the range.
 #[test]
 fn a_script_asks_where_the_dataset_uses_a_code_item3() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = common::root();
     let ck = root.join("sample_data/ckpt-gotoseq");
     let mut s = Session::new();
     ok(&mut s, &format!("load checkpoint {}", q(&ck)));
@@ -908,7 +908,7 @@ fn a_script_asks_where_the_dataset_uses_a_code_item3() {
 /// missing.
 #[test]
 fn embedding_projects_a_seeded_sample_and_exports_it_item12emb() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = common::root();
     let mut s = Session::new();
     fails(&mut s, "embedding", "embedding needs a checkpoint");
     ok(
@@ -1069,5 +1069,57 @@ fn compare_puts_two_checkpoints_side_by_side_item12cmp() {
         &mut bare,
         &format!("compare {}", q(lisa_ckpt())),
         "compare needs a dataset",
+    );
+}
+
+/// Issue 13 item 1: the explorer shows the context window a Decision Transformer reads: the
+/// last K steps up to the shown frame, following the frame as it is scrubbed, in the view and
+/// as the `context` command; the sampler line names the DT's action choice; a diffusion
+/// checkpoint answers `context` with an error naming its method.
+#[test]
+fn the_dt_context_window_follows_the_frame_item13() {
+    static C: OnceLock<PathBuf> = OnceLock::new();
+    let dt = C.get_or_init(|| trained(Method::LcsdDt, "builtin"));
+    let mut s = Session::new();
+    ok(&mut s, &format!("load checkpoint {}", q(dt)));
+    ok(&mut s, &format!("load data {}", q(&sample_data())));
+    assert_eq!(s.view().sampler, "argmax (DT)");
+    ok(&mut s, "step 14");
+    let v = ok(&mut s, "context");
+    assert_eq!(v["k"], 10);
+    assert_eq!(v["frame"], 14);
+    let rows = v["rows"].as_array().unwrap();
+    let ts: Vec<u64> = rows.iter().map(|r| r["t"].as_u64().unwrap()).collect();
+    assert_eq!(ts, (5..=14).collect::<Vec<u64>>());
+    // The newest step is the shown frame, whose action is not taken yet; the others hold the
+    // rollout's own actions and skills.
+    assert_eq!(rows[9]["current"], true);
+    assert!(rows[9]["action"].is_null());
+    let steps = s.rollout().steps.clone();
+    for r in &rows[..9] {
+        let t = r["t"].as_u64().unwrap() as usize;
+        assert_eq!(r["action"], steps[t].action.name(), "{r}");
+        assert_eq!(r["skill"], steps[t].skill.unwrap(), "{r}");
+    }
+    // Scrubbing moves the window; near the start it is shorter than K.
+    ok(&mut s, "frame 3");
+    let w = s
+        .view()
+        .context
+        .expect("a DT checkpoint has a context view");
+    assert_eq!(
+        (w.frame, w.rows.len(), w.rows[0].t, w.rows[3].action),
+        (3, 4, 0, Some(steps[3].action.name()))
+    );
+    let text = s.apply_line("context").text();
+    assert!(text.contains("lcsd-dt context at frame 3"), "{text}");
+
+    // A diffusion checkpoint has no context window.
+    let mut s = loaded();
+    assert!(s.view().context.is_none());
+    fails(
+        &mut s,
+        "context",
+        "a lcsd checkpoint has a diffusion policy",
     );
 }

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 fn dataset(dir: &Path, episodes: u64) -> PathBuf {
     let out = generate_demos(
         &GenConfig {
-            level: Level::from_name("GoToLocal").unwrap(),
+            level: Level::GoToLocal,
             episodes,
             seed: 0,
             threads: 1,
@@ -21,7 +21,7 @@ fn dataset(dir: &Path, episodes: u64) -> PathBuf {
         &|| {},
     )
     .unwrap();
-    let mut w = DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"));
+    let mut w = DatasetWriter::new(DatasetMeta::new(Level::GoToLocal, "expert-bot"));
     for e in &out.episodes {
         w.push(e).unwrap();
     }
@@ -115,7 +115,7 @@ fn bad_input_is_a_clear_error() {
     assert!(e.to_string().contains("manifest.json"), "{e}");
     // Empty dataset.
     let empty = dir.path().join("empty");
-    DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"))
+    DatasetWriter::new(DatasetMeta::new(Level::GoToLocal, "expert-bot"))
         .finish(&empty)
         .unwrap();
     let e = run(&empty, &dir.path().join("r1"), cfg(Method::Lcsd, 1), false).unwrap_err();
@@ -219,7 +219,7 @@ fn a_500_step_demo_is_trained_whole_and_the_reinit_schedule_ends() {
     let dir = tempfile::tempdir().unwrap();
     let gen = generate_demos(
         &GenConfig {
-            level: Level::from_name("GoToLocal").unwrap(),
+            level: Level::GoToLocal,
             episodes: 30,
             seed: 0,
             threads: 1,
@@ -227,7 +227,7 @@ fn a_500_step_demo_is_trained_whole_and_the_reinit_schedule_ends() {
         &|| {},
     )
     .unwrap();
-    let mut w = DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"));
+    let mut w = DatasetWriter::new(DatasetMeta::new(Level::GoToLocal, "expert-bot"));
     for e in &gen.episodes {
         w.push(e).unwrap();
     }
@@ -714,7 +714,7 @@ fn corrupt_weights_are_refused_item6() {
     Checkpoint::open(&snap).unwrap();
 
     // The bundled sample checkpoint records its weights' hash, and it matches.
-    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/ckpt-gotoseq");
+    let sample = common::root().join("sample_data/ckpt-gotoseq");
     let w = &read_json(&sample.join("checkpoint.json"))["weights"];
     assert_eq!(w[0]["name"], "model.safetensors");
     Checkpoint::open(&sample).unwrap();
@@ -728,7 +728,7 @@ fn train_refuses_out_of_range_observations_item12() {
     let dir = tempfile::tempdir().unwrap();
     let mut out = generate_demos(
         &GenConfig {
-            level: Level::from_name("GoToLocal").unwrap(),
+            level: Level::GoToLocal,
             episodes: 20,
             seed: 0,
             threads: 1,
@@ -738,7 +738,7 @@ fn train_refuses_out_of_range_observations_item12() {
     .unwrap();
     let last = out.episodes.len() - 1;
     out.episodes[last].images[0][3 * 5] = 255; // object channel of cell 5
-    let mut w = DatasetWriter::new(DatasetMeta::new("BabyAI-GoToLocal-v0", "expert-bot"));
+    let mut w = DatasetWriter::new(DatasetMeta::new(Level::GoToLocal, "expert-bot"));
     for e in &out.episodes {
         w.push(e).unwrap();
     }

@@ -3,8 +3,6 @@
 //! non-zero on failure with a message naming the file and the problem.
 
 mod cli;
-#[cfg(feature = "gui")]
-mod gui;
 #[cfg(feature = "tui")]
 mod tui;
 

@@ -5,6 +5,7 @@
 
 use super::error::{CheckpointError, Result};
 use super::layout::{resolve_dir, META_FILE, MODEL_FILE, OPTIMIZER_FILE};
+use crate::env::babyai::Level;
 use crate::model::Model;
 // The training configuration is a leaf (it depends only on `model`), not the trainer.
 use crate::train::config::TrainConfig;
@@ -31,7 +32,8 @@ pub struct EncoderId {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct DataId {
     pub dir: String,
-    pub level: String,
+    /// Stored as the gym id (`"BabyAI-GoToSeq-v0"`).
+    pub level: Level,
     pub sha256: String,
     pub episodes: usize,
     pub steps: usize,

@@ -190,6 +190,20 @@ fn bad_checkpoints_give_typed_errors_naming_the_file_item1() {
     assert!(matches!(e, CheckpointError::Mismatch { .. }), "{e}");
     assert_eq!(e.path(), Some(enc.join("ckpt").join(META_FILE).as_path()));
     assert!(e.to_string().contains("fingerprint 000000000000"), "{e}");
+
+    // A training level this build does not know: refused when checkpoint.json is read (the
+    // level is typed there), naming the file and the closest level.
+    let level = copy_run(root, "level");
+    edit_meta(&level.join("ckpt"), |v| {
+        v["data"]["level"] = "BabyAI-GoToSek-v0".into()
+    });
+    let e = open_err(&level);
+    assert_eq!(e.path(), Some(level.join("ckpt").join(META_FILE).as_path()));
+    let m = e.to_string();
+    assert!(
+        m.contains("BabyAI-GoToSek-v0") && m.contains("GoToSeq"),
+        "{m}"
+    );
 }
 
 /// The explorer, the evaluator and `check` open checkpoints the same way: the same bad

@@ -88,7 +88,7 @@ impl Model {
             expected += 1;
             let src = tensors
                 .get(&name)
-                .ok_or_else(|| ck(path, format!("tensor `{name}` is missing")))?;
+                .ok_or_else(|| ck(path, missing(&name, tensors)))?;
             if src.dims() != t.dims() || src.dtype() != DType::F32 {
                 return Err(ck(
                     path,
@@ -134,6 +134,19 @@ impl Model {
         }
         Ok(())
     }
+}
+
+/// Why tensor `name` of the model is not in a checkpoint's `tensors`: missing, and for the
+/// option selector of `lisa` / `lisa-init` over the MLP skill encoder those presets had before,
+/// which run wrote it.
+fn missing(name: &str, tensors: &HashMap<String, Tensor>) -> String {
+    let mut m = format!("tensor `{name}` is missing");
+    if name.starts_with("skill.selector.")
+        && tensors.keys().any(|k| k.starts_with("skill.encoder."))
+    {
+        m.push_str(": the checkpoint holds an MLP skill encoder (`skill.encoder.*`), as `lisa` and `lisa-init` runs wrote before these presets had LISA's option selector; retrain it");
+    }
+    m
 }
 
 /// Rewrites a serialised safetensors file's JSON header with its keys in sorted order, in

@@ -23,6 +23,7 @@ use super::format::{
     T_EPISODE_SUCCESS, T_INSTRUCTIONS, T_INSTRUCTION_OFFSETS, T_OBSERVATIONS,
 };
 use super::manifest::{in_intervals, Manifest, SeedSet, TensorSpec, DATA_FILE, MANIFEST_FILE};
+use crate::env::babyai::Level;
 
 /// A dataset opened read-only: the manifest plus a validated memory map of `data.safetensors`.
 ///
@@ -176,8 +177,8 @@ impl Dataset {
     }
 
     /// The level of every episode.
-    pub fn level(&self) -> &str {
-        &self.manifest.level
+    pub fn level(&self) -> Level {
+        self.manifest.level
     }
 
     /// Hex SHA-256 of `data.safetensors` as the manifest records it (verified iff

@@ -1,6 +1,8 @@
 //! Demonstration episodes: the owned [`Episode`] a generator produces and the zero-copy
 //! [`EpisodeView`] a reader gets from a memory-mapped [`Dataset`](super::Dataset).
 
+use crate::env::babyai::Level;
+
 /// Bytes of one MiniGrid egocentric observation: `(7, 7, 3)` in C order, `[vx][vy][channel]`.
 pub const IMAGE_BYTES: usize = 7 * 7 * 3;
 
@@ -22,8 +24,8 @@ pub const ACTION_NAMES: [&str; NUM_ACTIONS] = [
 /// demos). `images`, `directions` and `actions` have the same length `T`, the number of steps.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Episode {
-    /// Level name, e.g. `"BabyAI-GoToSeq-v0"`.
-    pub level: String,
+    /// The level (stored as its gym id, e.g. `"BabyAI-GoToSeq-v0"`).
+    pub level: Level,
     /// Level seed used for reset.
     pub seed: u64,
     /// Mission string.
@@ -102,9 +104,9 @@ impl EpisodeView<'_> {
     }
 
     /// Copies the view into an owned [`Episode`] of `level`.
-    pub fn to_episode(&self, level: &str) -> Episode {
+    pub fn to_episode(&self, level: Level) -> Episode {
         Episode {
-            level: level.to_string(),
+            level,
             seed: self.seed,
             instruction: self.instruction.to_string(),
             images: self.images.to_vec(),
@@ -150,7 +152,7 @@ mod tests {
     #[test]
     fn view_of_owned_episode() {
         let ep = Episode {
-            level: "BabyAI-GoTo-v0".into(),
+            level: Level::GoTo,
             seed: 5,
             instruction: "go to the red ball".into(),
             images: vec![[1; IMAGE_BYTES], [2; IMAGE_BYTES]],
@@ -161,6 +163,6 @@ mod tests {
         };
         let v = ep.view();
         assert_eq!(v.len(), 2);
-        assert_eq!(v.to_episode("BabyAI-GoTo-v0"), ep);
+        assert_eq!(v.to_episode(Level::GoTo), ep);
     }
 }

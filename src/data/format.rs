@@ -22,6 +22,7 @@ use super::episode::{NUM_ACTIONS, NUM_DIRECTIONS};
 use super::error::DataError;
 use super::manifest::{EvalSeedPolicy, Manifest, SeedSet, TensorSpec};
 use super::manifest::{DATA_FILE, FORMAT_NAME, FORMAT_VERSION, MANIFEST_FILE};
+use crate::env::babyai::Level;
 use crate::tmpfile::TempFile;
 
 /// Tensor `observations`: `U8 (N, 7, 7, 3)`.
@@ -48,7 +49,7 @@ pub const T_INSTRUCTION_OFFSETS: &str = "instruction_offsets";
 #[derive(Debug, Clone, PartialEq)]
 pub struct DatasetMeta {
     /// Level of every episode.
-    pub level: String,
+    pub level: Level,
     /// What produced the demonstrations, e.g. `"expert-bot"`.
     pub generator: String,
     /// Note stored as `seeds.note` (how the seeds were chosen).
@@ -63,9 +64,9 @@ pub struct DatasetMeta {
 
 impl DatasetMeta {
     /// Meta with empty notes, the default evaluation policy and an empty `extra` object.
-    pub fn new(level: impl Into<String>, generator: impl Into<String>) -> Self {
+    pub fn new(level: Level, generator: impl Into<String>) -> Self {
         DatasetMeta {
-            level: level.into(),
+            level,
             generator: generator.into(),
             seed_note: String::new(),
             note: String::new(),
@@ -155,7 +156,8 @@ impl DatasetWriter {
                 index: self.len_episodes(),
                 reason: format!(
                     "level {:?} differs from the dataset's level {:?}",
-                    ep.level, self.meta.level
+                    ep.level.gym_id(),
+                    self.meta.level.gym_id()
                 ),
             });
         }

@@ -74,7 +74,7 @@ pub fn demo_episode(level: Level, seed: u64, bot: &mut Bot) -> Result<Episode, S
         ));
     }
     Ok(Episode {
-        level: level.gym_id().to_string(),
+        level,
         seed,
         instruction: env.mission.clone(),
         images,
@@ -175,7 +175,7 @@ pub fn write_bot_dataset(
     .map_err(|e| DataError::InvalidSettings {
         reason: e.to_string(),
     })?;
-    let mut meta = DatasetMeta::new(cfg.level.gym_id(), "expert-bot");
+    let mut meta = DatasetMeta::new(cfg.level, "expert-bot");
     let p = &meta.eval_seed_policy;
     if cfg.episodes > 0 && cfg.seed < p.end && p.start < end {
         return Err(DataError::SeedOverlap {

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::dataset::Dataset;
 use super::episode::{ACTION_NAMES, NUM_ACTIONS};
+use crate::env::babyai::Level;
 
 /// How many templates the report keeps.
 pub const TOP_TEMPLATES: usize = 20;
@@ -25,7 +26,7 @@ pub struct DatasetInfo {
     /// The dataset directory.
     pub dir: String,
     /// Level of every episode.
-    pub level: String,
+    pub level: Level,
     /// What produced the demonstrations.
     pub generator: String,
     /// Hex SHA-256 of the data file (as the manifest records it).
@@ -171,7 +172,7 @@ impl DatasetInfo {
 
         DatasetInfo {
             dir: ds.dir().display().to_string(),
-            level: m.level.clone(),
+            level: m.level,
             generator: m.generator.clone(),
             data_sha256: m.data_sha256.clone(),
             episodes,
@@ -357,7 +358,7 @@ fn bar(count: usize, max: usize) -> String {
 impl fmt::Display for DatasetInfo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "Dataset {}", self.dir)?;
-        writeln!(f, "  {:<22}{}", "level", self.level)?;
+        writeln!(f, "  {:<22}{}", "level", self.level.gym_id())?;
         writeln!(f, "  {:<22}{}", "generator", self.generator)?;
         writeln!(f, "  {:<22}{}", "data sha256", self.data_sha256)?;
         writeln!(f, "  {:<22}{}", "episodes", self.episodes)?;
@@ -553,7 +554,7 @@ mod tests {
         write_sample(d.path());
         let ds = Dataset::open(d.path()).unwrap();
         let info = DatasetInfo::compute(&ds);
-        assert_eq!(info.level, "BabyAI-GoToSeq-v0");
+        assert_eq!(info.level, Level::GoToSeq);
         assert_eq!(info.generator, "expert-bot");
         assert_eq!((info.episodes, info.steps, info.successes), (5, 15, 3));
         assert!((info.success_rate - 0.6).abs() < 1e-12);

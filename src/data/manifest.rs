@@ -12,6 +12,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::error::DataError;
+use crate::env::babyai::Level;
 
 /// The manifest's `format` value.
 pub const FORMAT_NAME: &str = "lcsd-dataset";
@@ -39,8 +40,9 @@ pub struct Manifest {
     pub format: String,
     /// Always [`FORMAT_VERSION`] for files this build reads.
     pub version: u32,
-    /// Level of every episode, e.g. `"BabyAI-GoToSeq-v0"`.
-    pub level: String,
+    /// Level of every episode, stored as its gym id (`"BabyAI-GoToSeq-v0"`); an unknown name is
+    /// an error when the manifest is read.
+    pub level: Level,
     /// What produced the demonstrations, e.g. `"expert-bot"`.
     pub generator: String,
     /// Number of episodes `E`.

@@ -11,6 +11,7 @@ use super::stats::{
 use super::step::Outcome;
 use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
+use crate::env::babyai::Level;
 use crate::model::{SamplerSpec, SkillId};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -192,10 +193,10 @@ pub struct EvalSummary {
     pub method: String,
     /// Optimizer steps of the checkpoint.
     pub train_iteration: u64,
-    /// Gym id of the evaluated level.
-    pub level: String,
-    /// Level of the training data.
-    pub trained_level: String,
+    /// The evaluated level (written as its gym id).
+    pub level: Level,
+    /// Level of the training data (written as its gym id).
+    pub trained_level: Level,
     pub episodes: usize,
     /// Evaluation seed S.
     pub seed: u64,
@@ -628,7 +629,7 @@ mod tests {
     #[test]
     fn stats_of_records() {
         let recs: Vec<EpisodeRecord> = (0..3).map(record).collect();
-        let (cs, map) = skill_stats(&recs, 4, &StopWords::for_level("GoToSeq")).unwrap();
+        let (cs, map) = skill_stats(&recs, 4, &StopWords::for_level(Level::GoToSeq)).unwrap();
         assert_eq!(cs.counts, vec![1, 4, 1, 0]);
         assert_eq!(cs.dead, vec![3]);
         assert_eq!(map.words, vec!["ball", "red"]);
@@ -644,7 +645,7 @@ mod tests {
             .flat_map(|r| r.skills.iter().map(|s| s.0 as usize))
             .max()
             .unwrap();
-        let stop = StopWords::for_level("GoToSeq");
+        let stop = StopWords::for_level(Level::GoToSeq);
         assert!(skill_stats(&recs, top + 1, &stop).is_ok());
         let e = skill_stats(&recs, top, &stop).unwrap_err().to_string();
         assert!(

@@ -40,7 +40,7 @@ use super::records::{
 pub(crate) use super::records::write_atomic;
 pub use super::records::{SUMMARY_FORMAT, SUMMARY_VERSION};
 use super::rephrase::Rephrase;
-use super::sampler::{sampler_name, sampler_slug};
+use super::sampler::{action_choice_name, sampler_slug};
 use super::stats::{wilson, StopWords, Z_95};
 use super::step::{step_batch, Actor, Outcome};
 use crate::checkpoint::Checkpoint;
@@ -272,16 +272,8 @@ pub fn evaluate_loaded(
     .and_then(|()| crate::limits::check_threads("--threads", opts.threads))
     .map_err(|e| EvalError::Invalid(e.to_string()))?;
     let cfg = &ck.policy.cfg;
-    let trained_level = ck.meta.data.level.clone();
-    let level = match opts.level {
-        Some(l) => l,
-        None => Level::from_name(&trained_level).map_err(|e| {
-            EvalError::Invalid(format!(
-                "{}: the training data's level '{trained_level}' is not a BabyAI level this build generates ({e}); give --level",
-                ck.dir.display()
-            ))
-        })?,
-    };
+    let trained_level = ck.meta.data.level;
+    let level = opts.level.unwrap_or(trained_level);
     let seeds = eval_seeds(opts.seed, opts.episodes, opts.first_seed)?;
     if let Some(seed) = ck.meta.data.seeds.first_in_range(seeds.start, seeds.end) {
         return Err(EvalError::SeedOverlap {
@@ -312,7 +304,7 @@ pub fn evaluate_loaded(
     let stop = opts
         .stop_words
         .clone()
-        .unwrap_or_else(|| StopWords::for_level(level.short_name()));
+        .unwrap_or_else(|| StopWords::for_level(level));
     let threads = if opts.threads == 0 {
         crate::model::fused::default_threads()
     } else {
@@ -416,7 +408,7 @@ pub fn evaluate_loaded(
         checkpoint: ck.dir.display().to_string(),
         method: cfg.method.name().into(),
         train_iteration: ck.meta.iteration,
-        level: level.gym_id().into(),
+        level,
         trained_level,
         episodes: n,
         seed: opts.seed,
@@ -426,7 +418,7 @@ pub fn evaluate_loaded(
             None => format!("{EVAL_SEED_BASE} + seed * {EVAL_SEEDS_PER_RUN} + i"),
         },
         sampler,
-        sampler_name: sampler_name(&sampler, cfg.diffusion_steps),
+        sampler_name: action_choice_name(cfg, &sampler),
         chunk: CHUNK,
         threads,
         successes,

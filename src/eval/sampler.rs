@@ -1,8 +1,13 @@
 //! Samplers as the command line names them: `ddpm`, `ddim`, `ddim:STEPS`, `ddim:STEPS:ETA`,
-//! and their display names (`DDIM-10`, `DDPM-50`).
+//! and their display names (`DDIM-10`, `DDPM-50`); a Decision Transformer's action choice is
+//! named [`DT_ACTION_CHOICE`] instead ([`action_choice_name`]).
 
 use super::error::{EvalError, Result};
-use crate::model::SamplerSpec;
+use crate::model::{ModelConfig, SamplerSpec};
+
+/// How a Decision-Transformer policy chooses its action: the most likely one under its logits
+/// (LISA's `argmax`), with no sampler and no noise.
+pub const DT_ACTION_CHOICE: &str = "argmax (DT)";
 
 /// Parses a sampler: `ddpm`, `ddim` (10 steps), `ddim:STEPS` or `ddim:STEPS:ETA`; DDIM steps must
 /// lie in `1..=diffusion_steps`.
@@ -56,6 +61,17 @@ pub fn sampler_name(s: &SamplerSpec, diffusion_steps: usize) -> String {
     }
 }
 
+/// How a policy of `cfg` chooses actions under `s`: the sampler's name ([`sampler_name`]) for
+/// the diffusion presets, [`DT_ACTION_CHOICE`] for the Decision-Transformer presets (which
+/// ignore the sampler).
+pub fn action_choice_name(cfg: &ModelConfig, s: &SamplerSpec) -> String {
+    if cfg.method.uses_dt() {
+        DT_ACTION_CHOICE.to_string()
+    } else {
+        sampler_name(s, cfg.diffusion_steps)
+    }
+}
+
 /// The folder name of a sampler's outputs when one evaluation covers several samplers:
 /// `ddpm-50`, `ddim-10`, `ddim-10-eta0.5`.
 pub fn sampler_slug(s: &SamplerSpec, diffusion_steps: usize) -> String {
@@ -96,6 +112,22 @@ mod tests {
         }
         assert_eq!(sampler_name(&SamplerSpec::default(), 50), "DDIM-10");
         assert_eq!(sampler_name(&SamplerSpec::Ddpm, 50), "DDPM-50");
+    }
+
+    /// Issue 13 item 1: a DT preset is named by its action choice, whatever the sampler; a
+    /// diffusion preset by the sampler.
+    #[test]
+    fn a_dt_policy_is_named_by_its_action_choice_item1() {
+        use crate::model::Method;
+        for m in Method::DT {
+            let cfg = ModelConfig::babyai(m);
+            for s in [SamplerSpec::Ddpm, SamplerSpec::default()] {
+                assert_eq!(action_choice_name(&cfg, &s), DT_ACTION_CHOICE, "{m}");
+            }
+        }
+        let cfg = ModelConfig::babyai(Method::Lcsd);
+        assert_eq!(action_choice_name(&cfg, &SamplerSpec::Ddpm), "DDPM-50");
+        assert_eq!(action_choice_name(&cfg, &SamplerSpec::default()), "DDIM-10");
     }
 
     #[test]

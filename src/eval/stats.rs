@@ -6,6 +6,7 @@
 //! session core, the report writers and the tests can use it on any source of skills.
 
 use super::error::{EvalError, Result};
+use crate::env::babyai::Level;
 use crate::model::SkillId;
 use crate::text::cosine64;
 use serde::{Deserialize, Serialize};
@@ -198,9 +199,9 @@ impl StopWords {
     /// SPEC.md §6 (LISA's choice): "the", "a", "to", and for the GoToSeq levels also "go" (every
     /// GoToSeq instruction is made of "go to" clauses, so "go" says nothing). `level` is a short
     /// name or gym id (`GoToSeq`, `BabyAI-GoToSeqS5R2-v0`, ...), matched case-insensitively.
-    pub fn for_level(level: &str) -> Self {
+    pub fn for_level(level: Level) -> Self {
         let mut s = Self::parse("the,a,to");
-        if level.to_lowercase().contains("gotoseq") {
+        if level.short_name().to_lowercase().contains("gotoseq") {
             s.words.insert("go".into());
         }
         s
@@ -701,14 +702,14 @@ mod tests {
 
     #[test]
     fn stop_words() {
-        let s = StopWords::for_level("GoToSeq");
+        let s = StopWords::for_level(Level::GoToSeq);
         for w in ["the", "a", "to", "go", "The", "GO"] {
             assert!(s.contains(w), "{w}");
         }
         assert!(!s.contains("ball"));
-        assert!(StopWords::for_level("BabyAI-GoToSeq-v0").contains("go"));
-        assert!(!StopWords::for_level("SynthSeq").contains("go"));
-        assert!(StopWords::for_level("SynthSeq").contains("the"));
+        assert!(StopWords::for_level(Level::GoToSeqS5R2).contains("go"));
+        assert!(!StopWords::for_level(Level::SynthSeq).contains("go"));
+        assert!(StopWords::for_level(Level::SynthSeq).contains("the"));
         let p = StopWords::parse(" then, and  after,,");
         assert_eq!(p.words().collect::<Vec<_>>(), vec!["after", "and", "then"]);
         assert!(StopWords::parse("").is_empty());

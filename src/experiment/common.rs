@@ -23,6 +23,11 @@ pub const TABLE_BEGIN: &str = "<!-- experiment-table:begin -->";
 pub const TABLE_END: &str = "<!-- experiment-table:end -->";
 /// The method name of the uniformly random floor's cells.
 pub const RANDOM: &str = "random";
+
+/// The evaluation slug of a Decision-Transformer cell: it acts by argmax, so it has one
+/// evaluation whatever the protocol's samplers (the table shows it in the first sampler's
+/// columns).
+pub const DT_SLUG: &str = "argmax";
 /// What the canonical protocol JSON is tagged with (part of the hash).
 pub(super) const HASH_FORMAT: &str = "lcsd-experiment-protocol/2";
 

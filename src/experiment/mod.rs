@@ -60,7 +60,7 @@ pub mod v1;
 
 pub use cells::{estimate_seconds, pending, CellFilter};
 pub use common::{
-    ExperimentError, DATA_SEED, DEFAULT_PROTOCOL, DEFAULT_RESULTS, HELDOUT_SEED, RANDOM,
+    ExperimentError, DATA_SEED, DEFAULT_PROTOCOL, DEFAULT_RESULTS, DT_SLUG, HELDOUT_SEED, RANDOM,
     ROW_FORMAT, ROW_VERSION, TABLE_BEGIN, TABLE_END,
 };
 pub use labels::{mean_std, method_label, paper_success};

@@ -1,7 +1,7 @@
 //! Rows and the results file: one JSON row per finished cell, read back tolerating a partial
 //! last line and appended with one write and an fsync.
 
-use super::common::{file_err, Result, RANDOM, ROW_FORMAT, ROW_VERSION};
+use super::common::{file_err, Result, DT_SLUG, RANDOM, ROW_FORMAT, ROW_VERSION};
 use super::protocol::{Cell, Plan};
 use super::v1;
 use crate::env::babyai::Level;
@@ -126,11 +126,21 @@ pub struct Row {
 
 impl Row {
     /// The figures of the sampler with slug `sampler`; the random floor's only entry for any.
+    /// A Decision Transformer's one evaluation ([`DT_SLUG`]) is not any sampler's: see
+    /// [`Row::first_sampler`].
     pub fn sampler(&self, sampler: &str) -> Option<&SamplerFigures> {
         if self.method == RANDOM {
             return self.eval.first();
         }
         self.eval.iter().find(|e| e.sampler == sampler)
+    }
+
+    /// The figures the table shows in the first sampler's columns (slug `first`): that
+    /// sampler's, or the one evaluation of a row without samplers (the random floor, a
+    /// Decision Transformer).
+    pub fn first_sampler(&self, first: &str) -> Option<&SamplerFigures> {
+        self.sampler(first)
+            .or_else(|| self.eval.iter().find(|e| e.sampler == DT_SLUG))
     }
 
     pub(super) fn matches(&self, cell: &Cell, hash: &str) -> bool {

@@ -3,8 +3,8 @@
 
 use super::cells::{estimate_seconds, pending, CellFilter};
 use super::common::{
-    file_err, read_cached, write_atomic, Result, DATA_SEED, HELDOUT_SEED, RANDOM, ROW_FORMAT,
-    ROW_VERSION,
+    file_err, read_cached, write_atomic, Result, DATA_SEED, DT_SLUG, HELDOUT_SEED, RANDOM,
+    ROW_FORMAT, ROW_VERSION,
 };
 use super::protocol::{Cell, Plan};
 use super::results::{append_row, read_results, HeldoutFigures, Row, SamplerFigures, TrainFigures};
@@ -198,14 +198,14 @@ fn ensure_data(dir: &Path, level: Level, episodes: u64, seed: u64) -> Result<()>
             "lcsd gen --level {} --episodes {episodes} --seed {seed}",
             level.short_name()
         );
-        if ds.level() == level.gym_id() && ds.manifest().note == want {
+        if ds.level() == level && ds.manifest().note == want {
             return Ok(());
         }
         return Err(file_err(
             dir,
             format!(
                 "holds another dataset ({}, made by {:?}), not `{want}`; remove it or choose another --out",
-                ds.level(),
+                ds.level().gym_id(),
                 ds.manifest().note
             ),
         ));
@@ -506,13 +506,25 @@ fn run_cell(
         }
     };
 
-    // Evaluate with every sampler (or reuse a matching evaluation).
+    // Evaluate with every sampler (or reuse a matching evaluation). A Decision Transformer
+    // has no sampler (it acts by argmax): it is evaluated once, recorded under the slug
+    // `DT_SLUG`, with the protocol's first sampler passed along (and ignored).
     let ck = Checkpoint::open(&run_dir).map_err(eval::EvalError::from)?;
     let steps = ck.config().diffusion_steps;
+    let dt = ck.config().method.uses_dt();
+    let samplers = if dt {
+        &plan.samplers[..plan.samplers.len().min(1)]
+    } else {
+        &plan.samplers[..]
+    };
     let mut figures = Vec::new();
     let mut eval_seconds = 0.0;
-    for s in &plan.samplers {
-        let slug = eval::sampler_slug(s, steps);
+    for s in samplers {
+        let slug = if dt {
+            DT_SLUG.to_string()
+        } else {
+            eval::sampler_slug(s, steps)
+        };
         let dir = run_dir.join("eval").join(&slug);
         let reuse = eval::read_summary(&dir.join(eval::SUMMARY_FILE))
             .ok()
@@ -522,17 +534,17 @@ fn run_cell(
                     && x.first_seed == first
                     && x.train_iteration == ck.meta.iteration
                     && x.sampler == *s
-                    && x.level == cell.level.gym_id()
+                    && x.level == cell.level
                     && x.rephrase.is_none()
                     && x.lisa_cap.as_ref().map(|c| c.steps) == Some(data.lisa_cap.steps)
             });
         let summary: EvalSummary = match reuse {
             Some(x) => x,
             None => {
+                let name = eval::sampler::action_choice_name(ck.config(), s);
                 on_event(stage(format!(
-                    "evaluating {} episodes ({})",
-                    plan.protocol.eval_episodes,
-                    eval::sampler_name(s, steps)
+                    "evaluating {} episodes ({name})",
+                    plan.protocol.eval_episodes
                 )));
                 let mut o = EvalOptions::new(
                     &run_dir,
@@ -544,7 +556,6 @@ fn run_cell(
                 o.threads = opts.threads;
                 o.lisa_cap = Some(data.lisa_cap.steps);
                 o.out = Some(dir.clone());
-                let name = eval::sampler_name(s, steps);
                 eval::evaluate_loaded(&ck, &o, &mut |done, total| {
                     on_event(Event::Eval {
                         sampler: name.clone(),

@@ -135,6 +135,17 @@ pub fn table(plan: &Plan, rows: &[Row], legacy_rows: usize) -> String {
         },
         p.heldout
     );
+    if plan
+        .cells
+        .iter()
+        .any(|c| c.method.is_some_and(Method::uses_dt))
+    {
+        let _ = writeln!(
+            s,
+            "\nDecision-Transformer policies (Lang+DT, LISA, LISA+init, LCSD+DT) act by the argmax of their logits, with no sampler: their one evaluation is shown in the {} columns.",
+            names.first().map_or("first sampler's", String::as_str)
+        );
+    }
     let planned_cells = plan.cells.len();
     let done_cells = plan
         .cells
@@ -195,11 +206,18 @@ pub fn table(plan: &Plan, rows: &[Row], legacy_rows: usize) -> String {
                 method_label(m),
                 paper_success(l.short_name(), m).unwrap_or("-")
             );
-            for slug in &slugs {
+            for (i, slug) in slugs.iter().enumerate() {
                 for cap in ["level", "lisa"] {
                     let v: Vec<f64> = rs
                         .iter()
-                        .filter_map(|r| r.sampler(slug).and_then(|f| f.cap(cap)))
+                        .filter_map(|r| {
+                            if i == 0 {
+                                r.first_sampler(slug)
+                            } else {
+                                r.sampler(slug)
+                            }
+                        })
+                        .filter_map(|f| f.cap(cap))
                         .map(|c| 100.0 * c.success_rate)
                         .collect();
                     let _ = write!(s, " {} |", fmt_ms(&v, 1));
@@ -251,7 +269,7 @@ pub fn table(plan: &Plan, rows: &[Row], legacy_rows: usize) -> String {
             let rs = rows_of(l, m);
             let ev = |f: &dyn Fn(&SamplerFigures) -> Option<f64>| -> Vec<f64> {
                 rs.iter()
-                    .filter_map(|r| r.sampler(&first_slug).and_then(f))
+                    .filter_map(|r| r.first_sampler(&first_slug).and_then(f))
                     .collect()
             };
             let ho = |f: &dyn Fn(&HeldoutFigures) -> Option<f64>| -> Vec<f64> {

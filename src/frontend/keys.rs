@@ -207,6 +207,13 @@ pub const BINDINGS: &[Binding] = &[
     .button("Embedding", Row::Commands)
     .hint("embedding"),
     bind(
+        Key::Char('w'),
+        Line("context"),
+        "the Decision Transformer's context window at the frame",
+        Both,
+    )
+    .button("DT context", Row::Commands),
+    bind(
         Key::Char('v'),
         Edit("compare "),
         "compare with a second checkpoint (PATH)",
@@ -329,7 +336,8 @@ mod tests {
                 "Reset",
                 "Prev episode",
                 "Next episode",
-                "Embedding"
+                "Embedding",
+                "DT context"
             ]
         );
         for b in BINDINGS.iter().filter(|b| b.button.is_some()) {

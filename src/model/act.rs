@@ -15,6 +15,10 @@ pub struct SkillTracker {
     /// DT policies: the episode's last K − 1 steps, oldest first (the next step's own state
     /// makes the K-th); empty for the diffusion policy.
     pub context: Vec<ContextStep>,
+    /// `lisa`, `lisa-init`: the episode's states so far, oldest first, at most
+    /// `dt.max_timestep − 1` of them (LISA's option selector reads them with the current state);
+    /// empty for the other presets.
+    pub history: Vec<Vec<f32>>,
 }
 
 /// One step of a Decision Transformer's context window.

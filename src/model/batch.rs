@@ -380,6 +380,53 @@ impl Batch {
     }
 }
 
+/// The option selector's view of a batch ([`Batch::selector_episodes`]): every trajectory from
+/// its start, right-padded to the longest. Vectors are trajectory-major, `trajectories · width`
+/// slots.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SelectorEpisodes {
+    pub trajectories: usize,
+    /// The longest trajectory's steps.
+    pub width: usize,
+    /// Observation features, `trajectories · width · S` (zeros for padding).
+    pub states: Vec<f32>,
+    /// Episode positions (0 for padding).
+    pub timesteps: Vec<u32>,
+    /// The slot of each batch step (B entries).
+    pub slot_of_step: Vec<u32>,
+}
+
+impl Batch {
+    /// The trajectories right-padded to a common width (see [`SelectorEpisodes`]).
+    pub fn selector_episodes(&self) -> SelectorEpisodes {
+        let s = self.state_dim;
+        let n = self.num_trajectories();
+        let width = self
+            .offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(1);
+        let mut out = SelectorEpisodes {
+            trajectories: n,
+            width,
+            states: vec![0f32; n * width * s],
+            timesteps: vec![0; n * width],
+            slot_of_step: vec![0; self.len()],
+        };
+        for (k, w) in self.offsets.windows(2).enumerate() {
+            for (j, i) in (w[0]..w[1]).enumerate() {
+                let slot = k * width + j;
+                out.states[slot * s..(slot + 1) * s]
+                    .copy_from_slice(&self.obs_host[i * s..(i + 1) * s]);
+                out.timesteps[slot] = self.episode_steps[i].min(u32::MAX as usize) as u32;
+                out.slot_of_step[i] = slot as u32;
+            }
+        }
+        out
+    }
+}
+
 /// The random part of one training step: a timestep and a noise vector per step.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NoiseDraw {

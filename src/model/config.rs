@@ -10,6 +10,7 @@ use super::error::{ModelError, Result};
 use super::method::Method;
 use super::obs::ObsSpec;
 use super::optim::OptimConfig;
+use super::option_selector::OptionSelector;
 use super::skill_decoder::{DecoderInput, PadMode};
 use serde::{Deserialize, Serialize};
 
@@ -670,12 +671,20 @@ impl ModelConfig {
             self.action.dim(),
         );
         let mut out = Vec::new();
-        if self.method.uses_skills() {
+        if self.method.uses_option_selector() {
+            out.push(ParamCount {
+                key: "dt.hidden",
+                part: "option selector",
+                params: OptionSelector::param_count(&self.dt, s, l, d),
+            });
+        } else if self.method.uses_skills() {
             out.push(ParamCount {
                 key: "encoder_hidden",
                 part: "skill encoder",
                 params: mlp(&with(s + l, &self.encoder_hidden, d)),
             });
+        }
+        if self.method.uses_skills() {
             out.push(ParamCount {
                 key: "num_codes",
                 part: "codebook",
@@ -754,7 +763,13 @@ impl ModelConfig {
         } else {
             2 * self.time_hidden as u64 + sum(&self.denoiser_widths) + a
         };
-        if self.method.uses_skills() {
+        if self.method.uses_option_selector() {
+            // one token per step, attending over its trajectory: bounded by the timestep table
+            let (h, heads) = (self.dt.hidden as u64, self.dt.heads as u64);
+            let width = batch_rows.clamp(1, self.dt.max_timestep as u64);
+            layers +=
+                self.dt.layers as u64 * (14 * h + heads * width) + 4 * h + self.skill_dim as u64;
+        } else if self.method.uses_skills() {
             layers += sum(&self.encoder_hidden) + self.skill_dim as u64;
         }
         if self.method.uses_decoder() {

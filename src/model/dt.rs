@@ -137,7 +137,7 @@ impl LayerNorm {
         y.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
     }
 
-    fn snapshot(&self) -> Result<Self> {
+    pub(super) fn snapshot(&self) -> Result<Self> {
         Ok(LayerNorm {
             weight: self.weight.copy()?.detach(),
             bias: self.bias.copy()?.detach(),
@@ -157,6 +157,102 @@ pub struct Block {
     pub out: Linear,
 }
 
+/// A [`Block`]'s linear layers and LayerNorms, each with its name ([`Block::parts`]).
+pub(super) type BlockParts<'a> = (Vec<(String, &'a Linear)>, Vec<(String, &'a LayerNorm)>);
+
+impl Block {
+    /// A block of width `h`, weights at `{vb}.{ln1,attn.qkv,attn.proj,ln2,mlp.0,mlp.1}`.
+    pub(super) fn new(h: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Block {
+            ln1: LayerNorm::new(h, vb.pp("ln1"))?,
+            qkv: Linear::new(h, 3 * h, vb.pp("attn").pp("qkv"))?,
+            proj: Linear::new(h, h, vb.pp("attn").pp("proj"))?,
+            ln2: LayerNorm::new(h, vb.pp("ln2"))?,
+            fc: Linear::new(h, 4 * h, vb.pp("mlp").pp("0"))?,
+            out: Linear::new(4 * h, h, vb.pp("mlp").pp("1"))?,
+        })
+    }
+
+    /// Its linear layers and LayerNorms with their names under `p` (`{p}.attn.qkv`, ...).
+    pub(super) fn parts(&self, p: &str) -> BlockParts<'_> {
+        (
+            vec![
+                (format!("{p}.attn.qkv"), &self.qkv),
+                (format!("{p}.attn.proj"), &self.proj),
+                (format!("{p}.mlp.0"), &self.fc),
+                (format!("{p}.mlp.1"), &self.out),
+            ],
+            vec![
+                (format!("{p}.ln1"), &self.ln1),
+                (format!("{p}.ln2"), &self.ln2),
+            ],
+        )
+    }
+
+    /// A copy on detached tensors.
+    pub(super) fn snapshot(&self) -> Result<Self> {
+        Ok(Block {
+            ln1: self.ln1.snapshot()?,
+            qkv: self.qkv.snapshot()?,
+            proj: self.proj.snapshot()?,
+            ln2: self.ln2.snapshot()?,
+            fc: self.fc.snapshot()?,
+            out: self.out.snapshot()?,
+        })
+    }
+
+    /// `x += Attn(LN1(x))`, `x += MLP(LN2(x))` over `x` (W, N, H) with `heads` heads, `mask`
+    /// (N, N) added to the attention scores, dropout on the attention weights and both residual
+    /// branches.
+    pub(super) fn forward(
+        &self,
+        x: &Tensor,
+        heads: usize,
+        mask: &Tensor,
+        drop: &mut Dropout<'_>,
+    ) -> Result<Tensor> {
+        let a = self.attention(&self.ln1.forward(x)?, heads, mask, drop)?;
+        let x = (x + drop.apply(&a)?)?;
+        let m = linear3(&self.fc, &self.ln2.forward(&x)?)?.relu()?;
+        &x + drop.apply(&linear3(&self.out, &m)?)?
+    }
+
+    /// Causal multi-head self-attention over `x` (W, N, H).
+    fn attention(
+        &self,
+        x: &Tensor,
+        heads: usize,
+        mask: &Tensor,
+        drop: &mut Dropout<'_>,
+    ) -> Result<Tensor> {
+        let (w, n, h) = x.dims3()?;
+        let hd = h / heads;
+        let qkv = linear3(&self.qkv, x)?.reshape((w, n, 3, heads, hd))?;
+        let part = |i: usize| -> Result<Tensor> {
+            qkv.narrow(2, i, 1)?
+                .squeeze(2)?
+                .transpose(1, 2)?
+                .contiguous() // (W, nh, N, hd)
+        };
+        let (q, k, v) = (part(0)?, part(1)?, part(2)?);
+        let scores = (q.matmul(&k.t()?.contiguous()?)? / (hd as f64).sqrt())?; // (W, nh, N, N)
+        let p = drop.apply(&softmax_last(&scores.broadcast_add(mask)?)?)?;
+        let y = p
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((w, n, h))?; // (W, N, H)
+        linear3(&self.proj, &y)
+    }
+}
+
+/// `x` (W, N, in) through `l` -> (W, N, out).
+pub(super) fn linear3(l: &Linear, x: &Tensor) -> Result<Tensor> {
+    let (w, n, i) = x.dims3()?;
+    l.forward(&x.reshape((w * n, i))?)?
+        .reshape((w, n, l.out_dim()))
+}
+
 /// What the transformer reads: W windows of T steps (right-padded).
 #[derive(Clone, Debug)]
 pub struct DtInput {
@@ -171,14 +267,19 @@ pub struct DtInput {
 }
 
 /// Dropout masks are drawn from this generator; `None` is inference (no dropout).
-struct Dropout<'a> {
+pub(super) struct Dropout<'a> {
     p: f64,
     rng: Option<&'a mut ModelRng>,
 }
 
-impl Dropout<'_> {
+impl<'a> Dropout<'a> {
+    /// Dropout with probability `p`, masks drawn from `rng` (`None`: inference, no dropout).
+    pub(super) fn new(p: f64, rng: Option<&'a mut ModelRng>) -> Self {
+        Dropout { p, rng }
+    }
+
     /// Zeroes each entry with probability p and scales the rest by 1/(1 − p).
-    fn apply(&mut self, x: &Tensor) -> Result<Tensor> {
+    pub(super) fn apply(&mut self, x: &Tensor) -> Result<Tensor> {
         let rng = match &mut self.rng {
             Some(r) if self.p > 0.0 => r,
             _ => return Ok(x.clone()),
@@ -228,17 +329,7 @@ impl DecisionTransformer {
         }
         let h = cfg.hidden;
         let blocks = (0..cfg.layers)
-            .map(|i| {
-                let b = vb.pp("blocks").pp(i.to_string());
-                Ok(Block {
-                    ln1: LayerNorm::new(h, b.pp("ln1"))?,
-                    qkv: Linear::new(h, 3 * h, b.pp("attn").pp("qkv"))?,
-                    proj: Linear::new(h, h, b.pp("attn").pp("proj"))?,
-                    ln2: LayerNorm::new(h, b.pp("ln2"))?,
-                    fc: Linear::new(h, 4 * h, b.pp("mlp").pp("0"))?,
-                    out: Linear::new(4 * h, h, b.pp("mlp").pp("1"))?,
-                })
-            })
+            .map(|i| Block::new(h, vb.pp("blocks").pp(i.to_string())))
             .collect::<Result<Vec<_>>>()?;
         Ok(DecisionTransformer {
             cfg: cfg.clone(),
@@ -309,16 +400,7 @@ impl DecisionTransformer {
         let blocks = self
             .blocks
             .iter()
-            .map(|b| {
-                Ok(Block {
-                    ln1: b.ln1.snapshot()?,
-                    qkv: b.qkv.snapshot()?,
-                    proj: b.proj.snapshot()?,
-                    ln2: b.ln2.snapshot()?,
-                    fc: b.fc.snapshot()?,
-                    out: b.out.snapshot()?,
-                })
-            })
+            .map(Block::snapshot)
             .collect::<Result<Vec<_>>>()?;
         Ok(DecisionTransformer {
             cfg: self.cfg.clone(),
@@ -333,13 +415,6 @@ impl DecisionTransformer {
         })
     }
 
-    /// `x` (W, N, in) through `l` -> (W, N, out).
-    fn linear3(l: &Linear, x: &Tensor) -> Result<Tensor> {
-        let (w, n, i) = x.dims3()?;
-        l.forward(&x.reshape((w * n, i))?)?
-            .reshape((w, n, l.out_dim()))
-    }
-
     /// The logits of each step's action, read at its state token: (W, T, A). `dropout_rng`:
     /// training (dropout masks drawn from it), or `None` for inference.
     pub fn forward(&self, x: &DtInput, dropout_rng: Option<&mut ModelRng>) -> Result<Tensor> {
@@ -347,67 +422,31 @@ impl DecisionTransformer {
         let h = self.cfg.hidden;
         let dtype = self.head.weight.dtype();
         let dev = x.states.device().clone();
-        let mut drop = Dropout {
-            p: self.cfg.dropout,
-            rng: dropout_rng,
-        };
+        let mut drop = Dropout::new(self.cfg.dropout, dropout_rng);
         let last = self.cfg.max_timestep as u32 - 1;
         let ts: Vec<u32> = x.timesteps.iter().map(|&s| s.min(last)).collect();
         let time = self
             .embed_time
             .index_select(&Tensor::from_vec(ts, w * t, &dev)?, 0)?
             .reshape((w, t, h))?; // (W, T, H)
-        let s_tok = (Self::linear3(&self.embed_state, &x.states)?
-            + Self::linear3(&self.embed_cond, &x.cond)?
-            + &time)?; // (W, T, H)
-        let a_tok = (Self::linear3(&self.embed_action, &x.actions)? + &time)?; // (W, T, H)
-                                                                               // Interleave: s_0, a_0, s_1, a_1, ...
+        let s_tok =
+            (linear3(&self.embed_state, &x.states)? + linear3(&self.embed_cond, &x.cond)? + &time)?; // (W, T, H)
+        let a_tok = (linear3(&self.embed_action, &x.actions)? + &time)?; // (W, T, H)
+                                                                         // Interleave: s_0, a_0, s_1, a_1, ...
         let tokens = Tensor::stack(&[&s_tok, &a_tok], 2)?.reshape((w, 2 * t, h))?; // (W, 2T, H)
         let mut hs = drop.apply(&self.embed_ln.forward(&tokens)?)?;
         let mask = causal_mask(2 * t, dtype, &dev)?; // (2T, 2T)
         for b in &self.blocks {
-            let a = self.attention(b, &b.ln1.forward(&hs)?, &mask, &mut drop)?;
-            hs = (hs + drop.apply(&a)?)?;
-            let m = Self::linear3(&b.fc, &b.ln2.forward(&hs)?)?.relu()?;
-            hs = (&hs + drop.apply(&Self::linear3(&b.out, &m)?)?)?;
+            hs = b.forward(&hs, self.cfg.heads, &mask, &mut drop)?;
         }
         let hs = self.ln_f.forward(&hs)?.reshape((w, t, 2, h))?;
         let states = hs.narrow(2, 0, 1)?.squeeze(2)?.contiguous()?; // (W, T, H)
-        Self::linear3(&self.head, &states) // (W, T, A)
-    }
-
-    /// Causal multi-head self-attention of block `b` over `x` (W, N, H).
-    fn attention(
-        &self,
-        b: &Block,
-        x: &Tensor,
-        mask: &Tensor,
-        drop: &mut Dropout<'_>,
-    ) -> Result<Tensor> {
-        let (w, n, h) = x.dims3()?;
-        let nh = self.cfg.heads;
-        let hd = h / nh;
-        let qkv = Self::linear3(&b.qkv, x)?.reshape((w, n, 3, nh, hd))?;
-        let part = |i: usize| -> Result<Tensor> {
-            qkv.narrow(2, i, 1)?
-                .squeeze(2)?
-                .transpose(1, 2)?
-                .contiguous() // (W, nh, N, hd)
-        };
-        let (q, k, v) = (part(0)?, part(1)?, part(2)?);
-        let scores = (q.matmul(&k.t()?.contiguous()?)? / (hd as f64).sqrt())?; // (W, nh, N, N)
-        let p = drop.apply(&softmax_last(&scores.broadcast_add(mask)?)?)?;
-        let y = p
-            .matmul(&v)?
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((w, n, h))?; // (W, N, H)
-        Self::linear3(&b.proj, &y)
+        linear3(&self.head, &states) // (W, T, A)
     }
 }
 
 /// 0 on and below the diagonal, −1e9 above it: (n, n).
-fn causal_mask(n: usize, dtype: DType, dev: &Device) -> Result<Tensor> {
+pub(super) fn causal_mask(n: usize, dtype: DType, dev: &Device) -> Result<Tensor> {
     let m: Vec<f32> = (0..n * n)
         .map(|i| if i % n > i / n { -1e9 } else { 0.0 })
         .collect();

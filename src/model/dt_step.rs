@@ -5,13 +5,23 @@
 //! each trajectory's K-step windows ([`Batch::dt_windows`]). The condition of every step
 //! (z_q, or the scaled text embedding) enters the transformer with its gradient, so the skill
 //! encoder learns from the action loss through the straight-through estimator.
+//!
+//! `lisa` and `lisa-init` choose their options with LISA's option selector
+//! ([`super::option_selector`]) over each trajectory from its start: its outputs at the option
+//! steps (the first step and every `horizon`-th episode position) are quantised, and each option
+//! is held until the next option step. As in LISA's code, only the option step itself passes the
+//! action loss's gradient back to the selector (straight through the VQ); the steps that hold it
+//! read a detached copy. `L = L_action + w_commit L_commit` (α = γ = 1).
 
 use super::batch::{Batch, DtWindows};
+use super::codebook::CodebookUpdate;
 use super::dt::{cross_entropy, DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
-use super::lcsd::Model;
+use super::lcsd::{Model, SkillForward};
+use super::option_selector::{OptionSelector, SelectorInput};
 use super::rng::ModelRng;
-use super::step::Losses;
+use super::skill_decoder::mean_run_length;
+use super::step::{Losses, SkillStats};
 use candle_core::{Device, Tensor};
 
 /// Rows `index` of `x` (B, D), where index B is a zero row: (W, width, D).
@@ -36,7 +46,101 @@ pub(super) fn window_input(obs: &Tensor, cond: &Tensor, w: &DtWindows) -> Result
     })
 }
 
+/// The option selector's outputs at a batch's option steps.
+pub(super) struct SelectorOptions {
+    /// (A, d): one row per option step, before quantisation.
+    pub z: Tensor,
+    /// The batch step of each option step (A entries, in step order).
+    pub anchors: Vec<u32>,
+    /// For every batch step, the index (into `anchors`) of the option it holds.
+    pub of_step: Vec<u32>,
+}
+
 impl Model {
+    /// The selector over every trajectory of `batch` from its start, read at the option steps
+    /// ([`Batch::hold_anchors`]). `dropout_rng`: training, or `None` (no dropout).
+    pub(super) fn selector_options(
+        &self,
+        sel: &OptionSelector,
+        batch: &Batch,
+        dropout_rng: Option<&mut ModelRng>,
+    ) -> Result<SelectorOptions> {
+        let dev = Device::Cpu;
+        let ep = batch.selector_episodes();
+        let (s, _, _) = batch.dims();
+        let (n, w) = (ep.trajectories, ep.width);
+        let x = SelectorInput {
+            text: (&batch.text * self.cfg.text_input_scale() as f64)?,
+            states: Tensor::from_vec(ep.states, (n, w, s), &dev)?,
+            timesteps: ep.timesteps,
+        };
+        let out = sel.forward(&x, dropout_rng)?; // (N, W, d)
+        let d = out.dims3()?.2;
+        let (anchors, of_step) = batch.hold_anchors(self.cfg.horizon);
+        let slots: Vec<u32> = anchors
+            .iter()
+            .map(|&i| ep.slot_of_step[i as usize])
+            .collect();
+        let z = out
+            .reshape((n * w, d))?
+            .index_select(&Tensor::from_slice(&slots, slots.len(), &dev)?, 0)?; // (A, d)
+        Ok(SelectorOptions {
+            z,
+            anchors,
+            of_step,
+        })
+    }
+
+    /// The skill half of `lisa` and `lisa-init` (see the module doc): the per-step condition
+    /// (the held option's code), `α w_commit L_commit` and the codebook statistics.
+    pub(super) fn selector_forward(
+        &self,
+        sel: &OptionSelector,
+        batch: &Batch,
+        rng: &mut ModelRng,
+    ) -> Result<SkillForward> {
+        let dev = Device::Cpu;
+        let cb = self.codebook.as_ref().ok_or_else(|| {
+            ModelError::config("method", format!("{} has no codebook", self.cfg.method))
+        })?;
+        let o = self.selector_options(sel, batch, Some(rng))?;
+        let vq = cb.quantize(&o.z)?;
+        let b = batch.len();
+        let idx = Tensor::from_slice(&o.of_step, b, &dev)?;
+        let held = vq.z_q.index_select(&idx, 0)?; // (B, d)
+        let frozen = vq.z_q.detach().index_select(&idx, 0)?; // (B, d), no gradient
+        let mut at = vec![0f32; b];
+        for &a in &o.anchors {
+            at[a as usize] = 1.0;
+        }
+        let at = Tensor::from_vec(at, (b, 1), &dev)?;
+        // the same values; the gradient reaches the selector only at the option steps
+        let cond = (&frozen + (held - &frozen)?.broadcast_mul(&at)?)?;
+        let c = &self.cfg;
+        let mut skill = (&vq.commit * c.w_commit)?;
+        if c.codebook_update == CodebookUpdate::Loss {
+            skill = (skill + (&vq.codebook * c.w_codebook)?)?;
+        }
+        let step_indices: Vec<u32> = o.of_step.iter().map(|&a| vq.indices[a as usize]).collect();
+        let (commit, codebook) = (
+            vq.commit.to_scalar::<f32>()?,
+            vq.codebook.to_scalar::<f32>()?,
+        );
+        Ok(SkillForward {
+            cond,
+            loss: Some((skill * c.alpha)?),
+            recon: 0.0,
+            commit,
+            codebook,
+            stats: SkillStats {
+                z: o.z.flatten_all()?.to_vec1::<f32>()?,
+                indices: vq.indices,
+                mean_run_length: mean_run_length(&step_indices, &batch.offsets),
+                step_indices,
+            },
+        })
+    }
+
     /// `α L_skill + γ L_action` for `batch`, dropout drawn from `rng` (see the module doc).
     pub(super) fn dt_loss(
         &self,
@@ -54,7 +158,10 @@ impl Model {
                 windows.timesteps[i], dt.cfg.max_timestep
             )));
         }
-        let sk = self.skill_forward(batch)?;
+        let sk = match &self.selector {
+            Some(sel) => self.selector_forward(sel, batch, rng)?,
+            None => self.skill_forward(batch)?,
+        };
         let x = window_input(&batch.obs, &sk.cond, &windows)?;
         let logits = dt.forward(&x, Some(rng))?; // (W, width, A)
         let (w, t, a) = logits.dims3()?;

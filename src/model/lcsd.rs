@@ -21,6 +21,7 @@ use super::fused::{FusedTrainer, ParamSnapshot};
 use super::linear::Linear;
 use super::mi;
 use super::optim::{FusedAdamW, ParamGroup};
+use super::option_selector::OptionSelector;
 use super::params::ParamStore;
 use super::rng::ModelRng;
 use super::skill_decoder::{mean_run_length, DecoderSlots, PadMode, SkillDecoder};
@@ -66,8 +67,10 @@ pub enum PolicyHead {
 #[derive(Debug)]
 pub struct Model {
     pub cfg: ModelConfig,
-    /// `skill.encoder`.
+    /// `skill.encoder` (every skill preset but `lisa` and `lisa-init`).
     pub encoder: Option<SkillEncoder>,
+    /// `skill.selector`: LISA's option selector (`lisa`, `lisa-init`).
+    pub selector: Option<OptionSelector>,
     /// `skill.codebook`.
     pub codebook: Option<Codebook>,
     /// `skill.decoder`.
@@ -85,7 +88,8 @@ pub struct Model {
 
 impl Model {
     /// Builds the parts `cfg.method` uses from `vb` (fresh variables, or tensors from a
-    /// checkpoint). Paths: `skill.encoder.{i}`, `skill.codebook.embeddings`,
+    /// checkpoint). Paths: `skill.encoder.{i}` (`skill.selector.*` for `lisa` and `lisa-init`,
+    /// see [`super::option_selector`]), `skill.codebook.embeddings`,
     /// `skill.decoder.mlp.{i}`, `skill.decoder.no_skill`, `policy.time.{0,1}`,
     /// `policy.denoiser.blocks.{j}.{hidden,context}`, `policy.denoiser.out`; for the DT presets
     /// `policy.dt.*` (see [`super::dt`]) in place of the diffusion policy.
@@ -93,24 +97,37 @@ impl Model {
         cfg.validate()?;
         let m = cfg.method;
         let skill = vb.pp("skill");
-        let (encoder, codebook) = if m.uses_skills() {
-            (
-                Some(SkillEncoder::new(
-                    cfg.state_dim,
-                    cfg.text_dim,
-                    &cfg.encoder_hidden,
-                    cfg.skill_dim,
-                    skill.pp("encoder"),
-                )?),
-                Some(Codebook::new(
-                    cfg.num_codes,
-                    cfg.skill_dim,
-                    cfg.codebook_update,
-                    skill.pp("codebook"),
-                )?),
-            )
+        let selector = if m.uses_option_selector() {
+            Some(OptionSelector::new(
+                &cfg.dt,
+                cfg.state_dim,
+                cfg.text_dim,
+                cfg.skill_dim,
+                skill.pp("selector"),
+            )?)
         } else {
-            (None, None)
+            None
+        };
+        let encoder = if m.uses_skills() && selector.is_none() {
+            Some(SkillEncoder::new(
+                cfg.state_dim,
+                cfg.text_dim,
+                &cfg.encoder_hidden,
+                cfg.skill_dim,
+                skill.pp("encoder"),
+            )?)
+        } else {
+            None
+        };
+        let codebook = if m.uses_skills() {
+            Some(Codebook::new(
+                cfg.num_codes,
+                cfg.skill_dim,
+                cfg.codebook_update,
+                skill.pp("codebook"),
+            )?)
+        } else {
+            None
         };
         let decoder = if m.uses_decoder() {
             Some(SkillDecoder::new(
@@ -150,6 +167,7 @@ impl Model {
         Ok(Model {
             cfg: cfg.clone(),
             encoder,
+            selector,
             codebook,
             decoder,
             head,
@@ -215,6 +233,9 @@ impl Model {
         }
         if let Some(c) = &self.codebook {
             out.push(("skill.codebook.embeddings".into(), c.embeddings.clone()));
+        }
+        if let Some(s) = &self.selector {
+            out.extend(s.named_tensors("skill.selector"));
         }
         if let (Some(d), PadMode::Learned) = (&self.decoder, self.cfg.pad) {
             out.push(("skill.decoder.no_skill".into(), d.no_skill.clone()));
@@ -474,28 +495,36 @@ impl Model {
         Ok(Vec::new())
     }
 
-    /// `kmeans` mode: initialises the codebook from this batch's encoder outputs, once.
+    /// `kmeans` mode: initialises the codebook from this batch's encoder outputs (the option
+    /// selector's at the option steps), once.
     /// (Also for the methods that always start so, [`Method::kmeans_init`](super::Method::kmeans_init).)
     pub fn maybe_kmeans_init(&mut self, batch: &Batch, rng: &mut ModelRng) -> Result<bool> {
         if self.cfg.effective_reinit() != ReinitMode::Kmeans && !self.cfg.method.kmeans_init() {
             return Ok(false);
         }
-        let (enc, cb) = match (&self.encoder, &mut self.codebook) {
-            (Some(e), Some(c)) if !c.kmeans_done => (e, c),
-            _ => return Ok(false),
+        if self.codebook.as_ref().is_none_or(|c| c.kmeans_done) {
+            return Ok(false);
+        }
+        let z = match (&self.selector, &self.encoder) {
+            // the selector's outputs at the option steps, without dropout
+            (Some(sel), _) => self.selector_options(sel, batch, None)?.z,
+            (None, Some(enc)) => {
+                let (s, l, _) = batch.dims();
+                let input = Tensor::from_vec(
+                    batch.encoder_input(self.cfg.text_input_scale()),
+                    (batch.len(), s + l),
+                    &Device::Cpu,
+                )?;
+                enc.forward(&input)?
+            }
+            (None, None) => return Ok(false),
         };
-        let (s, l, _) = batch.dims();
-        let input = Tensor::from_vec(
-            batch.encoder_input(self.cfg.text_input_scale()),
-            (batch.len(), s + l),
-            &Device::Cpu,
-        )?;
-        let z = enc
-            .forward(&input)?
-            .detach()
-            .flatten_all()?
-            .to_vec1::<f32>()?;
-        cb.kmeans_init(&z, self.cfg.reinit.kmeans_iters, rng)?;
+        let z = z.detach().flatten_all()?.to_vec1::<f32>()?;
+        let iters = self.cfg.reinit.kmeans_iters;
+        match &mut self.codebook {
+            Some(cb) => cb.kmeans_init(&z, iters, rng)?,
+            None => return Ok(false),
+        }
         Ok(true)
     }
 

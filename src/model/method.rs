@@ -27,8 +27,9 @@ pub enum Method {
     LcsdNoDecoder,
     /// The paper's Lang+DT: the Decision-Transformer policy conditioned on the text embedding.
     LangDt,
-    /// LISA as published: its option selector and VQ (k-means initialisation, no decoder, no
-    /// reinitialisation, a new option every `horizon` steps) under the DT policy.
+    /// LISA as published: its option selector (a causal transformer over the instruction and
+    /// the episode's states) and VQ (k-means initialisation, no decoder, no reinitialisation, a
+    /// new option every `horizon` steps) under the DT policy.
     Lisa,
     /// `lisa` with LCSD's code reinitialisation (the paper's LISA+init).
     LisaInit,
@@ -99,7 +100,8 @@ impl Method {
         Method::DT.contains(&self)
     }
 
-    /// Skill encoder and codebook present.
+    /// Skills present: a codebook and the skill encoder (or, for `lisa` and `lisa-init`, the
+    /// option selector).
     pub fn uses_skills(self) -> bool {
         !matches!(self, Method::LangDiffusion | Method::LangDt)
     }
@@ -127,6 +129,12 @@ impl Method {
             self,
             Method::DiffusionLisa | Method::DiffusionLisaInit | Method::Lisa | Method::LisaInit
         )
+    }
+
+    /// Options are chosen by LISA's option selector (a causal transformer over the instruction
+    /// and the episode's states, [`super::option_selector`]) instead of the MLP skill encoder.
+    pub fn uses_option_selector(self) -> bool {
+        matches!(self, Method::Lisa | Method::LisaInit)
     }
 
     /// The codebook starts from k-means of the first batch's encoder outputs whatever the

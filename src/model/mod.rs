@@ -10,7 +10,8 @@
 //!    (the fused AdamW and its configuration), [`mi`] (codebook statistics).
 //! 2. The parts: [`skill_encoder`], [`codebook`] (VQ, reinitialisation, [`SkillId`]),
 //!    [`skill_decoder`], [`diffusion`] (noise schedule, denoiser, samplers), [`dt`] (the
-//!    Decision-Transformer policy).
+//!    Decision-Transformer policy), [`option_selector`] (LISA's option selector, on the DT's
+//!    blocks).
 //! 3. What a model is and what it eats: [`method`] (the presets) → [`config`] ([`ModelConfig`],
 //!    validation, parameter and memory estimates) → [`batch`] ([`Batch`], [`NoiseDraw`]); what a
 //!    step returns: [`step`] ([`Losses`], [`StepReport`]) and [`act`] ([`SkillTracker`], [`Act`]).
@@ -49,6 +50,7 @@ pub mod mi;
 pub mod obs;
 pub mod ops;
 pub mod optim;
+pub mod option_selector;
 pub mod params;
 pub mod policy;
 pub mod rng;
@@ -75,6 +77,7 @@ pub use obs::{
     StateVector,
 };
 pub use optim::{FusedAdamW, OptimConfig};
+pub use option_selector::{OptionSelector, SelectorInput};
 pub use params::ParamStore;
 pub use policy::Policy;
 pub use rng::ModelRng;

@@ -4,6 +4,8 @@
 //! kernels ([`Policy::act`]) or in candle ops ([`Policy::act_candle`], the reference). A
 //! Decision-Transformer policy acts in candle ops on the context window each environment's
 //! [`SkillTracker`] keeps (the last K steps), taking the most likely action as LISA does.
+//! `lisa` and `lisa-init` choose each option with LISA's option selector over the instruction
+//! and the episode's states so far (kept in the tracker's `history`).
 
 use super::act::{Act, ContextStep, SkillTracker};
 use super::codebook::{nearest_codes, Codebook, SkillId};
@@ -15,6 +17,7 @@ use super::dt::{DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
 use super::fused::FusedPolicy;
 use super::lcsd::{Model, PolicyHead};
+use super::option_selector::{OptionSelector, SelectorInput};
 use super::rng::ModelRng;
 use super::skill_decoder::SkillDecoder;
 use super::skill_encoder::SkillEncoder;
@@ -40,6 +43,11 @@ impl Model {
                 .as_ref()
                 .map(SkillEncoder::snapshot)
                 .transpose()?,
+            selector: self
+                .selector
+                .as_ref()
+                .map(OptionSelector::snapshot)
+                .transpose()?,
             codebook: self.codebook.as_ref().map(Codebook::snapshot).transpose()?,
             decoder: self
                 .decoder
@@ -58,6 +66,7 @@ impl Model {
 pub struct Policy {
     pub cfg: ModelConfig,
     encoder: Option<SkillEncoder>,
+    selector: Option<OptionSelector>,
     codebook: Option<Tensor>,
     decoder: Option<SkillDecoder>,
     head: Head,
@@ -77,34 +86,54 @@ enum Head {
 }
 
 impl Policy {
-    fn encoder_and_codebook(&self) -> Result<(&SkillEncoder, &Tensor)> {
-        match (&self.encoder, &self.codebook) {
-            (Some(e), Some(c)) => Ok((e, c)),
-            _ => Err(ModelError::config(
-                "method",
-                format!("{} has no skills", self.cfg.method),
-            )),
-        }
+    fn codebook(&self) -> Result<&Tensor> {
+        self.codebook.as_ref().ok_or_else(|| {
+            ModelError::config("method", format!("{} has no skills", self.cfg.method))
+        })
     }
 
     /// The skill encoder's continuous outputs before quantisation: `obs` (B, S), `text` (B, L)
-    /// -> B rows of `skill_dim` values, flat (row-major).
+    /// -> B rows of `skill_dim` values, flat (row-major). For `lisa` and `lisa-init` the rows are
+    /// one episode's steps from its start (`text` its instruction, repeated) and row t is the
+    /// option selector's output at step t, read from the instruction and the states up to t.
     pub fn encode(&self, obs: &Tensor, text: &Tensor) -> Result<Vec<f32>> {
-        let (enc, _) = self.encoder_and_codebook()?;
-        let text = (text * self.cfg.text_input_scale() as f64)?;
-        Ok(enc
-            .forward_parts(obs, &text)? // (B, skill_dim)
-            .flatten_all()?
-            .to_vec1::<f32>()?)
+        self.codebook()?;
+        let b = obs.dims()[0];
+        if text.dims()[0] != b {
+            return Err(ModelError::Batch(format!(
+                "{b} observations but {} text rows",
+                text.dims()[0]
+            )));
+        }
+        let scaled = (text * self.cfg.text_input_scale() as f64)?;
+        let z = match (&self.selector, &self.encoder) {
+            (Some(_), _) if b == 0 => return Ok(Vec::new()),
+            (Some(sel), _) => {
+                let x = SelectorInput {
+                    text: scaled.narrow(0, 0, 1)?,
+                    states: obs.reshape((1, b, self.cfg.state_dim))?,
+                    timesteps: (0..b).map(|t| t.min(u32::MAX as usize) as u32).collect(),
+                };
+                sel.forward(&x, None)? // (1, B, skill_dim)
+            }
+            (None, Some(enc)) => enc.forward_parts(obs, &scaled)?, // (B, skill_dim)
+            (None, None) => {
+                return Err(ModelError::config(
+                    "method",
+                    format!("{} has no skill encoder", self.cfg.method),
+                ))
+            }
+        };
+        Ok(z.flatten_all()?.to_vec1::<f32>()?)
     }
 
     /// The codebook's vectors: `num_codes` rows of `skill_dim` values, flat (row-major).
     pub fn code_vectors(&self) -> Result<Vec<f32>> {
-        let (_, cb) = self.encoder_and_codebook()?;
-        Ok(cb.flatten_all()?.to_vec1::<f32>()?)
+        Ok(self.codebook()?.flatten_all()?.to_vec1::<f32>()?)
     }
 
-    /// Nearest code of each row: `obs` (B, S), `text` (B, L) -> B skills (no holding).
+    /// Nearest code of each row of [`Policy::encode`]: `obs` (B, S), `text` (B, L) -> B skills
+    /// (no holding).
     pub fn skills(&self, obs: &Tensor, text: &Tensor) -> Result<Vec<SkillId>> {
         let z = self.encode(obs, text)?;
         let codes = self.code_vectors()?;
@@ -166,7 +195,20 @@ impl Policy {
                     || trackers[i].step.is_multiple_of(self.cfg.horizon)
             })
             .collect();
-        if !need.is_empty() {
+        if let Some(sel) = &self.selector {
+            let fresh = self.select_options(sel, obs, text, trackers, &need)?;
+            for (&i, k) in need.iter().zip(fresh) {
+                trackers[i].skill = Some(k);
+            }
+            let s = self.cfg.state_dim;
+            let obs_v = obs.flatten_all()?.to_vec1::<f32>()?;
+            let keep = sel.cfg.max_timestep.saturating_sub(1);
+            for (i, tr) in trackers.iter_mut().enumerate() {
+                tr.history.push(obs_v[i * s..(i + 1) * s].to_vec());
+                let extra = tr.history.len().saturating_sub(keep);
+                tr.history.drain(..extra);
+            }
+        } else if !need.is_empty() {
             let fresh = if need.len() == b {
                 self.skills(obs, text)?
             } else {
@@ -187,6 +229,66 @@ impl Policy {
             .collect();
         let cond = cb.index_select(&Tensor::from_vec(ids, b, &Device::Cpu)?, 0)?; // (B, d)
         Ok((cond, trackers.iter().map(|t| t.skill).collect()))
+    }
+
+    /// The option selector's choice for rows `need`: over the instruction, the tracker's history
+    /// (the episode's earlier states, at most `dt.max_timestep − 1`) and this step's state, the
+    /// nearest code of its output at this step.
+    fn select_options(
+        &self,
+        sel: &OptionSelector,
+        obs: &Tensor,
+        text: &Tensor,
+        trackers: &[SkillTracker],
+        need: &[usize],
+    ) -> Result<Vec<SkillId>> {
+        if need.is_empty() {
+            return Ok(Vec::new());
+        }
+        let s = self.cfg.state_dim;
+        let keep = |tr: &SkillTracker| tr.history.len().min(sel.cfg.max_timestep - 1);
+        let width = need
+            .iter()
+            .map(|&i| keep(&trackers[i]) + 1)
+            .max()
+            .unwrap_or(1);
+        let r = need.len();
+        let obs_v = obs.flatten_all()?.to_vec1::<f32>()?;
+        let (mut st, mut ts) = (vec![0f32; r * width * s], vec![0u32; r * width]);
+        for (row, &i) in need.iter().enumerate() {
+            let tr = &trackers[i];
+            let past = &tr.history[tr.history.len() - keep(tr)..];
+            let first = tr.step.saturating_sub(past.len());
+            let now = &obs_v[i * s..(i + 1) * s];
+            for (j, state) in past.iter().map(Vec::as_slice).chain([now]).enumerate() {
+                let slot = row * width + j;
+                if state.len() != s {
+                    return Err(ModelError::Batch(format!(
+                        "tracker {i}: a state of {} features in its history, the model expects {s}",
+                        state.len()
+                    )));
+                }
+                st[slot * s..(slot + 1) * s].copy_from_slice(state);
+                ts[slot] = (first + j).min(u32::MAX as usize) as u32;
+            }
+        }
+        let dev = Device::Cpu;
+        let idx = Tensor::from_vec(need.iter().map(|&i| i as u32).collect(), r, &dev)?;
+        let x = SelectorInput {
+            text: (text.index_select(&idx, 0)? * self.cfg.text_input_scale() as f64)?,
+            states: Tensor::from_vec(st, (r, width, s), &dev)?,
+            timesteps: ts,
+        };
+        let out = sel.forward(&x, None)?.to_vec3::<f32>()?; // (R, width, d)
+        let z: Vec<f32> = need
+            .iter()
+            .enumerate()
+            .flat_map(|(row, &i)| out[row][keep(&trackers[i])].clone())
+            .collect();
+        Ok(nearest_codes(&z, &self.code_vectors()?, self.cfg.skill_dim)
+            .into_iter()
+            .map(SkillId)
+            .collect())
     }
 
     /// One action per row: `obs` (B, S), `text` (B, L) (the instruction embedding repeated per
@@ -345,6 +447,10 @@ impl Policy {
         let mut ts: Vec<&Tensor> = Vec::new();
         if let Some(e) = &self.encoder {
             ts.extend(e.mlp.layers.iter().map(|l| &l.weight));
+        }
+        if let Some(sel) = &self.selector {
+            ts.push(&sel.embed_state.weight);
+            ts.extend(sel.blocks.iter().map(|b| &b.qkv.weight));
         }
         match &self.head {
             Head::Diffusion { time, denoiser, .. } => {

@@ -8,6 +8,7 @@ use super::heatmap::heatmap_canvas;
 use super::render::{text, text_width, Align, Canvas, INK};
 use super::{CodebookChart, FigureTitle, Heatmap, ReportError};
 use crate::checkpoint::CheckpointMeta;
+use crate::env::babyai::Level;
 use crate::eval::{DatasetReport, MapNorm};
 use std::path::Path;
 
@@ -115,18 +116,21 @@ impl CompareColumn {
 pub fn comparable(
     (name_a, a): (&str, &CheckpointMeta),
     (name_b, b): (&str, &CheckpointMeta),
-    data_level: &str,
+    data_level: Level,
 ) -> Option<String> {
     if a.data.level != b.data.level {
         return Some(format!(
             "{name_a} was trained on {} but {name_b} on {}: skills of different tasks do not compare",
-            a.data.level, b.data.level
+            a.data.level.gym_id(),
+            b.data.level.gym_id()
         ));
     }
     if a.data.level != data_level {
         return Some(format!(
-            "both checkpoints were trained on {} but the data is {data_level}: compare them on {} data",
-            a.data.level, a.data.level
+            "both checkpoints were trained on {} but the data is {}: compare them on {} data",
+            a.data.level.gym_id(),
+            data_level.gym_id(),
+            a.data.level.gym_id()
         ));
     }
     let (ea, eb) = (&a.text_encoder, &b.text_encoder);

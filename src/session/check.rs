@@ -389,12 +389,7 @@ pub fn run_with_progress(
     };
     let level = match &o.level {
         Some(l) => Level::from_name(l).map_err(|e| e.to_string())?,
-        None => Level::from_name(&c.meta.data.level)
-            .or_else(|_| {
-                ds.as_ref()
-                    .map_or(Ok(Level::GoToSeq), |d| Level::from_name(d.level()))
-            })
-            .unwrap_or(Level::GoToSeq),
+        None => c.meta.data.level,
     };
     // Rollouts: for the success check, and for the codebook when there is no dataset.
     let need_rollouts = o.min_success.is_some() || (ds.is_none() && cfg.method.uses_skills());

@@ -62,6 +62,8 @@ pub enum Command {
     ExportCodebook(PathBuf),
     /// `embedding [N]`: PCA of the codebook and N sampled encoder outputs on the loaded data.
     Embedding(usize),
+    /// `context`: the steps a Decision-Transformer policy reads at the shown frame.
+    Context,
     /// `export embedding PATH.png`.
     ExportEmbedding(PathBuf),
     /// `compare PATH`: a second checkpoint beside the loaded one on the loaded data.
@@ -237,6 +239,7 @@ impl fmt::Display for Command {
             }
             Command::ExportCodebook(p) => write!(f, "export codebook {}", path_arg(p)),
             Command::Embedding(n) => write!(f, "embedding {n}"),
+            Command::Context => write!(f, "context"),
             Command::ExportEmbedding(p) => write!(f, "export embedding {}", path_arg(p)),
             Command::Compare(p) => write!(f, "compare {}", path_arg(p)),
             Command::ExportCompare(p) => write!(f, "export compare {}", path_arg(p)),

@@ -8,6 +8,7 @@ use super::error::{Result as R, SessionError};
 use super::export::check_png_path;
 use super::state::Session;
 use crate::checkpoint::{Checkpoint, CheckpointMeta};
+use crate::env::babyai::Level;
 use crate::eval::{DatasetReport, MapNorm, Retrieval};
 use crate::report::CompareColumn;
 use serde::Serialize;
@@ -55,7 +56,8 @@ pub struct CompareSide {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct CompareReport {
     pub data: String,
-    pub level: String,
+    /// Written as the gym id.
+    pub level: Level,
     pub episodes: usize,
     pub steps: usize,
     /// Distinct instructions: the retrieval candidates (chance top-1 is one in this many).
@@ -241,7 +243,7 @@ impl Session {
         }
         let report = CompareReport {
             data: ds.dir().display().to_string(),
-            level: ds.level().to_string(),
+            level: ds.level(),
             episodes: ds.len_episodes(),
             steps: ds.len_steps(),
             instructions: ds.instructions().len(),
@@ -258,7 +260,7 @@ impl Session {
             return Err(SessionError::NoCompare);
         };
         let title = crate::report::FigureTitle::new("two checkpoints compared")
-            .level(r.level.clone())
+            .level(r.level.gym_id())
             .dataset(r.data.clone())
             .note(format!("{} episodes, {} steps", r.episodes, r.steps))
             .text();

@@ -23,6 +23,9 @@ pub enum SessionError {
     /// An analysis (`what`) needs skill codes and the checkpoint's method has none.
     #[error("{what} needs skills, but a {method} checkpoint has none")]
     NoSkills { what: &'static str, method: Method },
+    /// `context` on a checkpoint whose policy is not a Decision Transformer.
+    #[error("context shows a Decision Transformer's window, but a {method} checkpoint has a diffusion policy (use lang-dt, lisa, lisa-init or lcsd-dt)")]
+    NotDt { method: Method },
     /// `recon` on a checkpoint without a skill decoder.
     #[error("recon needs a skill decoder, but a {method} checkpoint has none")]
     NoDecoder { method: Method },

@@ -7,7 +7,6 @@ use super::state::Session;
 use super::Progress;
 use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
-use crate::env::babyai::Level;
 use crate::model::SamplerSpec;
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -65,20 +64,14 @@ impl Session {
         if let Some(c) = &self.ckpt {
             c.check_dataset(&ds)?;
         }
-        let level = Level::from_name(ds.level()).ok();
+        let level = Some(ds.level());
         let mut notes = Vec::new();
-        if level.is_none() {
-            notes.push(format!(
-                "note: the level {} is not one this build generates: episodes show actions and skills but no grid",
-                ds.level()
-            ));
-        }
-        if let (Some(c), Some(l)) = (&self.ckpt, level) {
-            if Level::from_name(&c.meta.data.level).ok() != Some(l) {
+        if let Some(c) = &self.ckpt {
+            if c.meta.data.level != ds.level() {
                 notes.push(format!(
                     "note: the checkpoint was trained on {}, the dataset is {}",
-                    c.meta.data.level,
-                    l.gym_id()
+                    c.meta.data.level.gym_id(),
+                    ds.level().gym_id()
                 ));
             }
         }

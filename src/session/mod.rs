@@ -28,6 +28,7 @@ pub mod check;
 mod code;
 mod command;
 mod compare;
+mod context;
 mod embedding;
 mod error;
 mod export;
@@ -51,6 +52,7 @@ pub use command::{
     MAX_DDIM_STEPS, MAX_STEP_COUNT,
 };
 pub use compare::{CodeMark, CompareExport, CompareReport, CompareSide};
+pub use context::{ContextReport, ContextRow};
 pub use embedding::{
     EmbeddingExport, EmbeddingReport, EMBEDDING_SAMPLE, EMBEDDING_SEED, MAX_EMBEDDING_SAMPLE,
 };

@@ -441,6 +441,10 @@ pub fn parse(line: &str) -> Result<Command, ParseError> {
             no_more(w, 1, name)?;
             Command::Map
         }
+        "context" => {
+            no_more(w, 1, name)?;
+            Command::Context
+        }
         "code" => {
             let n = number(need(w, 1, "code N", name)?, "the code", name)?;
             no_more(w, 2, name)?;

@@ -158,7 +158,12 @@ impl fmt::Display for LoadCheckpointReport {
             writeln!(
                 f,
                 "loaded {} checkpoint {} (iteration {}, {} codes, text encoder {}, trained on {})",
-                c.method, c.path, c.iteration, c.num_codes, c.encoder, c.trained_on
+                c.method,
+                c.path,
+                c.iteration,
+                c.num_codes,
+                c.encoder,
+                c.trained_on.gym_id()
             )?;
         }
         if let Some(n) = &self.sampler_note {
@@ -188,7 +193,11 @@ impl fmt::Display for LoadDataReport {
             write!(
                 f,
                 "loaded dataset {} ({}: {} episodes, {} steps, {} distinct instructions)",
-                d.path, d.level, d.episodes, d.steps, d.instructions
+                d.path,
+                d.level.gym_id(),
+                d.episodes,
+                d.steps,
+                d.instructions
             )?;
         }
         for n in &self.notes {
@@ -463,7 +472,13 @@ impl fmt::Display for StatusReport {
             None => writeln!(f, "checkpoint: none (`load checkpoint PATH`)")?,
         }
         match &self.data {
-            Some(d) => writeln!(f, "data: {} ({}, {} episodes)", d.path, d.level, d.episodes)?,
+            Some(d) => writeln!(
+                f,
+                "data: {} ({}, {} episodes)",
+                d.path,
+                d.level.gym_id(),
+                d.episodes
+            )?,
             None => writeln!(f, "data: none (`load data PATH`)")?,
         }
         writeln!(

@@ -146,6 +146,12 @@ pub const COMMANDS: &[CommandSpec] = &[
         details: "The dataset steps with code N in force (as `codebook data` counts them), the episodes and instructions that use it, most steps first, and its runs of consecutive steps (needs a checkpoint with skills and a dataset).",
     },
     CommandSpec {
+        name: "context",
+        aliases: &[],
+        forms: &[f("context", "the steps a Decision Transformer reads at the shown frame")],
+        details: "A DT policy (lang-dt, lisa, lisa-init, lcsd-dt) chooses each action from its episode's last K steps: their states, the actions taken and each step's condition (the instruction's embedding, or the skill code in force). Lists that window at the shown frame of the rollout or episode, oldest first, with the action chosen at the newest step; it follows the frame as it is scrubbed. Needs a DT checkpoint.",
+    },
+    CommandSpec {
         name: "embedding",
         aliases: &["emb"],
         forms: &[f("embedding [N]", "2-D PCA of the codebook and N sampled encoder outputs (default 1000)")],

@@ -40,7 +40,8 @@ pub struct CheckpointInfo {
     pub has_skills: bool,
     pub has_decoder: bool,
     pub iteration: u64,
-    pub trained_on: String,
+    /// Written as the gym id.
+    pub trained_on: Level,
     pub obs: String,
     pub diffusion_steps: usize,
 }
@@ -49,7 +50,8 @@ pub struct CheckpointInfo {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct DataInfo {
     pub path: String,
-    pub level: String,
+    /// Written as the gym id.
+    pub level: Level,
     pub episodes: usize,
     pub steps: usize,
     pub instructions: usize,
@@ -129,6 +131,10 @@ pub struct SessionView {
     /// The last `compare PATH` (until the next `load`); not serialised.
     #[serde(skip)]
     pub compare: Option<CompareReport>,
+    /// A Decision Transformer's context window at the shown frame (`None` for the diffusion
+    /// presets); not serialised, so transcripts are unchanged.
+    #[serde(skip)]
+    pub context: Option<super::context::ContextReport>,
     pub log: Vec<LogEntry>,
     pub quit: bool,
 }
@@ -287,11 +293,10 @@ impl Session {
 
     /// The sampler as text (`DDIM-10`, `DDPM-50`).
     pub fn sampler_name(&self) -> String {
-        let t = self
-            .ckpt
-            .as_ref()
-            .map_or(50, |c| c.policy.cfg.diffusion_steps);
-        crate::eval::sampler_name(&self.sampler(), t)
+        match &self.ckpt {
+            Some(c) => crate::eval::sampler::action_choice_name(&c.policy.cfg, &self.sampler()),
+            None => crate::eval::sampler_name(&self.sampler(), 50),
+        }
     }
 
     pub fn checkpoint_info(&self) -> Option<CheckpointInfo> {
@@ -306,7 +311,7 @@ impl Session {
                 has_skills: cfg.method.uses_skills(),
                 has_decoder: cfg.method.uses_decoder(),
                 iteration: c.meta.iteration,
-                trained_on: c.meta.data.level.clone(),
+                trained_on: c.meta.data.level,
                 obs: c.features.name(),
                 diffusion_steps: cfg.diffusion_steps,
             }
@@ -316,7 +321,7 @@ impl Session {
     pub fn data_info(&self) -> Option<DataInfo> {
         self.data.as_ref().map(|d| DataInfo {
             path: d.dir().display().to_string(),
-            level: d.level().to_string(),
+            level: d.level(),
             episodes: d.len_episodes(),
             steps: d.len_steps(),
             instructions: d.instructions().len(),
@@ -439,6 +444,7 @@ impl Session {
             code: self.code.clone(),
             embedding: self.embedding.clone(),
             compare: self.compare.clone(),
+            context: self.context_window(),
             log: self.log.iter().cloned().collect(),
             quit: self.quit,
         }
@@ -601,6 +607,7 @@ impl Session {
             }
             Command::ExportCodebook(p) => report(&self.export_codebook(&p, on_progress)?),
             Command::Embedding(n) => report(&self.embedding(n)?),
+            Command::Context => report(&self.context()?),
             Command::ExportEmbedding(p) => report(&self.export_embedding(&p)?),
             Command::Compare(p) => report(&self.compare(&p)?),
             Command::ExportCompare(p) => report(&self.export_compare(&p)?),
@@ -634,7 +641,7 @@ impl Session {
     pub(super) fn default_level(&self) -> Option<Level> {
         self.ckpt
             .as_ref()
-            .and_then(|c| Level::from_name(&c.meta.data.level).ok())
+            .map(|c| c.meta.data.level)
             .or(self.data_level)
     }
 }

@@ -275,6 +275,7 @@ fn command_strategy() -> impl Strategy<Value = Command> {
         Just(Command::Skills),
         prop_oneof![Just(ReconScope::Frame), Just(ReconScope::All)].prop_map(Command::Recon),
         Just(Command::Map),
+        Just(Command::Context),
         any::<u32>().prop_map(Command::Code),
         (path_strategy(), norm).prop_map(|(path, norm)| Command::ExportHeatmap { path, norm }),
         path_strategy().prop_map(Command::ExportCodebook),

@@ -342,7 +342,7 @@ pub fn train(opts: &TrainOptions, on_progress: &mut dyn FnMut(&Progress)) -> Res
     }
     let data_id = DataId {
         dir: opts.data.display().to_string(),
-        level: ds.level().to_string(),
+        level: ds.level(),
         sha256: ds.data_sha256().to_string(),
         episodes: ds.len_episodes(),
         steps: ds.len_steps(),

@@ -7,12 +7,15 @@
 use std::path::Path;
 use std::process::{Child, Command, Output};
 
-/// The crate's root, where Cargo.toml is: the folder the tests run `lcsd` in.
+/// The repository's root, where the workspace's Cargo.toml is: the folder the tests run `lcsd`
+/// in. (These tests belong to the binary's package, `ui/`, one folder below.)
 pub fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("ui/ has a parent")
 }
 
-/// The `lcsd` binary cargo built for these tests, to be run in the crate's root (a test may
+/// The `lcsd` binary cargo built for these tests, to be run in the repository's root (a test may
 /// change that with `current_dir`).
 pub fn lcsd_command() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_lcsd"));
@@ -20,7 +23,7 @@ pub fn lcsd_command() -> Command {
     c
 }
 
-/// Runs `lcsd ARGS` in the crate's root to the end, capturing its stdout and stderr.
+/// Runs `lcsd ARGS` in the repository's root to the end, capturing its stdout and stderr.
 pub fn lcsd(args: &[&str]) -> Output {
     lcsd_command().args(args).output().expect("run lcsd")
 }

@@ -4,14 +4,29 @@ use anyhow::Result;
 use clap::Subcommand;
 use lcsd::bench::{bench_level, EnvBenchConfig, MINIGRID_REFERENCE};
 use lcsd::env::babyai::Level;
+use std::path::PathBuf;
 use std::process::ExitCode;
+
+/// 1 and all cores when no thread count is given.
+fn default_threads(threads: Vec<usize>) -> Vec<usize> {
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match (threads.is_empty(), all > 1) {
+        (false, _) => threads,
+        (true, true) => vec![1, all],
+        (true, false) => vec![1],
+    }
+}
 
 #[derive(Subcommand)]
 pub enum BenchCmd {
     /// Training-step and inference timings of the model: ms per full LCSD step at batch 256
     /// (1 and all threads) and ms per action for DDIM-10 and DDPM at batch 1 and 64, as JSON.
+    /// `--workload dt`: the Decision-Transformer policy (lang-dt, LISA's sizes): ms per training
+    /// step for batches of 256 transitions (trajectories of 64 steps), 64 and 512 windows of K,
+    /// and ms per action (argmax on a full K-step context) at batch 1 and 64.
     Train {
-        /// `default` (our BabyAI model) or `ref` (the fixed reference workload).
+        /// `default` (our BabyAI model), `ref` (the fixed reference workload) or `dt`
+        /// (the Decision-Transformer policy).
         #[arg(long, default_value = "default")]
         workload: String,
         /// Timed runs per figure (the median is reported).
@@ -21,6 +36,36 @@ pub enum BenchCmd {
         #[arg(long, value_delimiter = ',', value_parser = lcsd::limits::parse_threads)]
         threads: Vec<usize>,
         /// Print JSON (the default; accepted for symmetry with `bench env --json`).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Inference time per episode: real rollouts of a checkpoint on evaluation level seeds, the
+    /// evaluator's lockstep loop at each batch (environments per policy call) and thread count;
+    /// seconds per episode, ms per environment step, as JSON (a table on stderr).
+    Eval {
+        /// Run folder (from `lcsd train`) or its ckpt/ folder.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Level (short name or gym id); default: the level of the checkpoint's training data.
+        #[arg(long, value_parser = super::level_arg)]
+        level: Option<Level>,
+        /// Episodes per figure (level seeds 1e9 + SEED * 1e6 + i, the same for every figure).
+        #[arg(long, default_value_t = 64, value_parser = lcsd::limits::parse_episodes_usize)]
+        episodes: usize,
+        /// Batches: environments stepping in lockstep (comma-separated; the evaluator's is 32).
+        #[arg(long, value_delimiter = ',', default_value = "1,32")]
+        batch: Vec<usize>,
+        /// Thread counts (comma-separated; default: 1 and all cores).
+        #[arg(long, value_delimiter = ',', value_parser = lcsd::limits::parse_threads)]
+        threads: Vec<usize>,
+        /// Diffusion samplers (ddpm, ddim, ddim:STEPS; comma-separated); default: the
+        /// checkpoint's. Not for a Decision Transformer (it takes the most likely action).
+        #[arg(long, value_delimiter = ',')]
+        sampler: Vec<String>,
+        /// Evaluation seed S (picks the level seeds, as `lcsd eval --seed`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON (the default prints JSON too, plus a table on stderr).
         #[arg(long)]
         json: bool,
     },
@@ -60,30 +105,66 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
         } => {
             use lcsd::bench::model as bench;
             use lcsd::model::{Method, ModelConfig};
-            let (label, cfg) = match workload.as_str() {
-                "default" => ("babyai-default", ModelConfig::babyai(Method::Lcsd)),
-                "ref" => ("reference", ModelConfig::reference_workload()),
-                other => anyhow::bail!("--workload {other}: expected default or ref"),
-            };
-            let all = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let threads = if threads.is_empty() {
-                if all > 1 {
-                    vec![1, all]
-                } else {
-                    vec![1]
-                }
-            } else {
-                threads
-            };
+            let threads = default_threads(threads);
             if threads.contains(&0) || repeats == 0 {
                 anyhow::bail!("--threads must be positive and --repeats at least 1");
             }
+            let (label, cfg) = match workload.as_str() {
+                "default" => ("babyai-default", ModelConfig::babyai(Method::Lcsd)),
+                "ref" => ("reference", ModelConfig::reference_workload()),
+                "dt" => {
+                    let opts = lcsd::bench::dt::DtBenchConfig {
+                        repeats,
+                        threads,
+                        ..Default::default()
+                    };
+                    let cfg = lcsd::bench::dt::workload();
+                    let report = lcsd::bench::dt::run("dt", &cfg, &opts)?;
+                    println!("{}", serde_json::to_string_pretty(&report)?);
+                    return Ok(ExitCode::SUCCESS);
+                }
+                other => anyhow::bail!("--workload {other}: expected default, ref or dt"),
+            };
             let opts = bench::ModelBenchConfig {
                 repeats,
                 threads,
                 ..Default::default()
             };
             let report = bench::run(label, &cfg, &opts)?;
+            println!("{}", serde_json::to_string_pretty(&report)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCmd::Eval {
+            checkpoint,
+            level,
+            episodes,
+            batch,
+            threads,
+            sampler,
+            seed,
+            json: _,
+        } => {
+            let ck = lcsd::checkpoint::Checkpoint::open(&checkpoint)?;
+            let samplers = sampler
+                .iter()
+                .map(|s| lcsd::eval::parse_sampler(s, ck.config().diffusion_steps))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| anyhow::anyhow!("--sampler: {e}"))?;
+            let opts = lcsd::bench::eval::EvalBenchConfig {
+                level,
+                episodes,
+                batches: batch,
+                threads: default_threads(threads),
+                samplers,
+                seed,
+            };
+            let report = lcsd::bench::eval::run(&ck, &opts)?;
+            for f in &report.figures {
+                eprintln!(
+                    "{:<12} batch {:>3}, {} thread(s): {} episodes, {} steps, {:.1} s: {:.3} s/episode, {:.3} ms/step ({} successes)",
+                    f.action_choice, f.batch, f.threads, f.episodes, f.steps, f.seconds, f.s_per_episode, f.ms_per_step, f.successes
+                );
+            }
             println!("{}", serde_json::to_string_pretty(&report)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -95,15 +176,7 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
             json,
         } => {
             let all = std::thread::available_parallelism().map_or(1, |n| n.get());
-            let threads = if threads.is_empty() {
-                if all > 1 {
-                    vec![1, all]
-                } else {
-                    vec![1]
-                }
-            } else {
-                threads
-            };
+            let threads = default_threads(threads);
             if seconds <= 0.0 || !seconds.is_finite() || repeats == 0 {
                 anyhow::bail!("--seconds must be positive and --repeats at least 1");
             }

@@ -47,7 +47,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub first_seed: Option<u64>,
     /// Samplers, comma-separated or repeated: ddpm (the model's T steps), ddim, ddim:STEPS or
-    /// ddim:STEPS:ETA; default: the checkpoint's (DDIM-10).
+    /// ddim:STEPS:ETA; default: the checkpoint's (DDIM-10). Not for a Decision-Transformer
+    /// checkpoint, which takes the most likely action ("argmax (DT)").
     #[arg(long, value_delimiter = ',')]
     pub sampler: Vec<String>,
     /// LISA's step cap in steps (default: 2 x the longest demonstration of the checkpoint's
@@ -174,6 +175,13 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
     let level = a.level;
     let rephrase = a.rephrase.as_deref().map(Rephrase::load).transpose()?;
     let ck = Checkpoint::open(&a.checkpoint)?;
+    if ck.config().method.uses_dt() && !a.sampler.is_empty() {
+        bail!(
+            "--sampler: {} is a Decision-Transformer policy, which takes the most likely action ({}): no diffusion sampler applies; leave --sampler out",
+            ck.config().method,
+            lcsd::eval::sampler::DT_ACTION_CHOICE
+        );
+    }
     let samplers = a
         .sampler
         .iter()
@@ -369,7 +377,7 @@ pub fn stats(a: StatsArgs) -> Result<ExitCode> {
                     path.display()
                 );
             }
-            let stop = stop.unwrap_or_else(|| StopWords::for_level(&s.level));
+            let stop = stop.unwrap_or_else(|| StopWords::for_level(s.level));
             let stop_list: Vec<String> = stop.words().map(String::from).collect();
             match &s.codebook {
                 Some(cb) => {

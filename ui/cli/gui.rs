@@ -45,7 +45,7 @@ pub fn startup_lines(a: &GuiArgs) -> (Vec<String>, Vec<String>) {
 #[cfg(feature = "gui")]
 pub fn run(a: GuiArgs) -> Result<ExitCode> {
     let (lines, notes) = startup_lines(&a);
-    crate::gui::run(lines, notes)
+    lcsd_gui::run(lines, notes)
 }
 
 #[cfg(not(feature = "gui"))]

@@ -280,7 +280,7 @@ fn from_episodes(
     }
     let stop = match (stop_words, &summary) {
         (Some(l), _) => StopWords::parse(l),
-        (None, Some(s)) => StopWords::for_level(&s.level),
+        (None, Some(s)) => StopWords::for_level(s.level),
         (None, None) => StopWords::parse("the,a,to"),
     };
     let (codebook, map) =
@@ -383,7 +383,7 @@ fn titled(what: &str, s: Option<&EvalSummary>) -> FigureTitle {
     match s {
         Some(s) => t
             .method(s.method.as_str())
-            .level(s.level.as_str())
+            .level(s.level.gym_id())
             .checkpoint(s.checkpoint.as_str(), Some(s.train_iteration)),
         None => t,
     }
@@ -628,7 +628,7 @@ fn embeddings(a: EmbeddingsArgs) -> Result<ExitCode> {
     let title = a.title.clone().unwrap_or_else(|| {
         FigureTitle::new("embeddings (PCA)")
             .method(ck.meta.method.as_str())
-            .level(ds.level())
+            .level(ds.level().gym_id())
             .checkpoint(a.checkpoint.display().to_string(), Some(ck.meta.iteration))
             .dataset(a.data.display().to_string())
             .note(format!(
@@ -675,7 +675,7 @@ fn compare(a: CompareArgs) -> Result<ExitCode> {
     }
     let title = a.title.clone().unwrap_or_else(|| {
         FigureTitle::new("two checkpoints compared")
-            .level(ds.level())
+            .level(ds.level().gym_id())
             .dataset(a.data.display().to_string())
             .note(format!(
                 "{} episodes, {} steps",

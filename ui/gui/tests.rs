@@ -16,7 +16,7 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 pub(super) fn sample(p: &str) -> String {
-    format!("{}/sample_data/{p}", env!("CARGO_MANIFEST_DIR"))
+    format!("{}/../../sample_data/{p}", env!("CARGO_MANIFEST_DIR"))
 }
 
 pub(super) fn preload() -> Vec<String> {

@@ -285,6 +285,12 @@ fn draw_skills(buf: &mut Buffer, area: Rect, app: &App, focused: bool) {
         // The timeline is the view's, from before the command now stepping.
         title.push_str(&format!(" · live at step {}", g.step_count));
     }
+    if let Some(c) = &v.context {
+        // A Decision Transformer reads the last K steps: say which (`w` lists them).
+        if let (Some(a), Some(b)) = (c.rows.first(), c.rows.last()) {
+            title.push_str(&format!(" · DT t {}–{}", a.t, b.t));
+        }
+    }
     let block = panel(title, focused);
     let inner = block.inner(area);
     block.render(area, buf);

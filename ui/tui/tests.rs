@@ -203,7 +203,7 @@ fn tiny_checkpoint(dir: &Path) -> PathBuf {
     let out = dir.join("run");
     lcsd::train::train(
         &lcsd::train::TrainOptions {
-            data: Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100"),
+            data: Path::new(env!("CARGO_MANIFEST_DIR")).join("../sample_data/gotoseq-100"),
             out: out.clone(),
             config: c,
             resume: false,
@@ -220,7 +220,7 @@ fn tiny_checkpoint(dir: &Path) -> PathBuf {
 fn typed_commands_match_the_headless_run() {
     let dir = tempfile::tempdir().unwrap();
     let ck = tiny_checkpoint(dir.path());
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sample_data/gotoseq-100");
     let q = |p: &Path| lcsd::session::quote(&p.to_string_lossy());
     let script = [
         format!("load checkpoint {}", q(&ck)),
@@ -300,8 +300,9 @@ fn startup_without_sample_data_says_where_it_looked_item1() {
     assert!(screen.contains("no sample data found"), "{screen}");
     assert!(screen.contains("load checkpoint PATH"), "{screen}");
     // With the repository's sample found, the same start-up loads both.
-    let found =
-        lcsd::sample_data::locate_in(&[Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data")]);
+    let found = lcsd::sample_data::locate_in(&[
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../sample_data")
+    ]);
     let (pre, notes) = crate::cli::explore::sample_preload(&found);
     assert_eq!(pre.len(), 2, "{pre:?}");
     assert!(notes.is_empty(), "{notes:?}");
@@ -426,7 +427,7 @@ fn click(app: &mut App, x: u16, y: u16) {
 fn a_session_of_keys_and_clicks_matches_the_headless_script_item3() {
     let dir = tempfile::tempdir().unwrap();
     let ck = tiny_checkpoint(dir.path());
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_data/gotoseq-100");
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sample_data/gotoseq-100");
     let q = |p: &Path| lcsd::session::quote(&p.to_string_lossy());
     let history = HistoryFile {
         path: dir.path().join("state/lcsd/history"),

@@ -12,7 +12,10 @@ use ratatui::layout::Rect;
 use std::time::Duration;
 
 fn sample(p: &str) -> String {
-    lcsd::session::quote(&format!("{}/sample_data/{p}", env!("CARGO_MANIFEST_DIR")))
+    lcsd::session::quote(&format!(
+        "{}/../sample_data/{p}",
+        env!("CARGO_MANIFEST_DIR")
+    ))
 }
 
 /// The explorer on the sample data, `lines` applied, on a `w`×`h` screen.

@@ -16,7 +16,7 @@ use ratatui::Terminal;
 use std::time::Duration;
 
 fn sample(p: &str) -> String {
-    format!("{}/sample_data/{p}", env!("CARGO_MANIFEST_DIR"))
+    format!("{}/../sample_data/{p}", env!("CARGO_MANIFEST_DIR"))
 }
 
 fn loaded() -> App {

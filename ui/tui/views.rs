@@ -307,7 +307,7 @@ pub fn compare_lines(
 fn draw_compare(buf: &mut Buffer, area: Rect, r: &CompareReport) {
     let title = format!(
         "Compare on {} · {} episodes · Esc closes",
-        lcsd::report::short_level(&r.level),
+        r.level.short_name(),
         r.episodes
     );
     let block = panel(title, true);

@@ -8,10 +8,11 @@ use safetensors::{Dtype, SafeTensors};
 use sha2::{Digest, Sha256};
 
 use super::*;
+use crate::env::babyai::Level;
 
 mod refused;
 
-pub(super) const LEVEL: &str = "BabyAI-GoToSeq-v0";
+pub(super) const LEVEL: Level = Level::GoToSeq;
 
 pub(super) fn image(ep: usize, t: usize) -> Image {
     let mut im = [0u8; IMAGE_BYTES];
@@ -29,7 +30,7 @@ pub(super) fn episode(
     success: bool,
 ) -> Episode {
     Episode {
-        level: LEVEL.to_string(),
+        level: LEVEL,
         seed,
         instruction: instruction.to_string(),
         images: (0..len).map(|t| image(ep, t)).collect(),
@@ -339,7 +340,7 @@ fn writer_rejects_bad_episodes() {
     );
 
     let mut ep = sample()[1].clone();
-    ep.level = "BabyAI-GoTo-v0".into();
+    ep.level = Level::GoTo;
     assert_msg(&w.push(&ep).unwrap_err(), &["level \"BabyAI-GoTo-v0\""]);
 
     let ep = episode(1, 1, "go to the red ball", 0, false);
@@ -422,7 +423,6 @@ fn writer_checks_eval_policy() {
 /// fits is accepted.
 #[test]
 fn gen_seed_range_past_u64_max_is_refused_naming_the_flags_item6() {
-    use crate::env::babyai::Level;
     use std::sync::atomic::{AtomicUsize, Ordering};
     let cfg = |seed: u64, episodes: u64| GenConfig {
         level: Level::GoToRedBall,

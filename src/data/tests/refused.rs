@@ -11,6 +11,21 @@ fn missing_manifest() {
     assert_msg(&e, &[MANIFEST_FILE, "missing dataset manifest"]);
 }
 
+/// The level is typed when the manifest is read (issue 11): an unknown name is refused there,
+/// naming the file, the name and the closest level, not later by whoever re-parses a string.
+#[test]
+fn manifest_with_an_unknown_level_item3() {
+    let d = tmp();
+    write_sample(d.path());
+    edit_manifest(d.path(), |m| m["level"] = "BabyAI-GoToSeqq-v0".into());
+    let e = err_of(Dataset::open(d.path()));
+    assert!(matches!(e, DataError::ManifestJson { .. }), "{e:?}");
+    assert_msg(&e, &[MANIFEST_FILE, "BabyAI-GoToSeqq-v0", "GoToSeq"]);
+    // The short name is read too, and written back as the gym id.
+    edit_manifest(d.path(), |m| m["level"] = "GoToSeq".into());
+    assert_eq!(Dataset::open_unverified(d.path()).unwrap().level(), LEVEL);
+}
+
 #[test]
 fn missing_data_file() {
     let d = tmp();

@@ -13,6 +13,7 @@ use candle_core::{Device, Tensor, Var};
 mod dt;
 mod dt_model;
 mod layout;
+mod option_selector;
 
 type R<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -344,7 +345,11 @@ fn named_tensors_match_the_store_and_reference_size() -> R {
         let names: Vec<String> = model.named_tensors().into_iter().map(|(n, _)| n).collect();
         assert_eq!(names, model.params().unwrap().names(), "{m}");
         assert_eq!(model.decoder.is_some(), m.uses_decoder());
-        assert_eq!(model.encoder.is_some(), m.uses_skills());
+        assert_eq!(
+            model.encoder.is_some(),
+            m.uses_skills() && !m.uses_option_selector()
+        );
+        assert_eq!(model.selector.is_some(), m.uses_option_selector());
     }
     let model = Model::init(&ModelConfig::reference_workload(), 0)?;
     // 206096 encoder + 320 codebook + 181120 decoder (+16 no-skill) + 20736 time + 1207303 denoiser

@@ -36,14 +36,12 @@ pub trait Backend {
 
 /// The session on the UI thread: one command per [`Backend::poll`]. (The desktop binary uses
 /// [`Threaded`]; the web build and the tests use this.)
-#[cfg_attr(not(any(test, target_arch = "wasm32")), allow(dead_code))]
 pub struct Inline {
     session: Session,
     queue: VecDeque<Input>,
     ready: Option<Box<SessionView>>,
 }
 
-#[cfg_attr(not(any(test, target_arch = "wasm32")), allow(dead_code))]
 impl Inline {
     pub fn new(session: Session) -> Inline {
         let ready = Some(Box::new(session.view()));

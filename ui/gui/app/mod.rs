@@ -10,6 +10,7 @@
 pub mod backend;
 mod compare;
 mod console;
+mod context;
 pub mod embedding;
 pub mod grid;
 pub mod heatmap;
@@ -403,6 +404,10 @@ impl LcsdApp {
                         panels::timeline(self, ui);
                         ui.add_space(8.0);
                         recon::panel(self, ui);
+                        if self.view.context.is_some() {
+                            ui.add_space(8.0);
+                            context::panel(self, ui);
+                        }
                         ui.add_space(8.0);
                         heatmap::heatmap(self, ui);
                     });

@@ -1,5 +1,5 @@
-//! The lcsd explorer in the browser: the desktop GUI's egui app (`ui/gui/app`, compiled here as
-//! the same source) on a session that runs in the page. Built for `wasm32-unknown-unknown` by
+//! The lcsd explorer in the browser: the desktop GUI's egui app (the `lcsd-gui` crate, ui/gui)
+//! on a session that runs in the page. Built for `wasm32-unknown-unknown` by
 //! `tools/build_web.sh` into `target/web/`, served with the sample data by `lcsd serve`.
 //!
 //! The browser has no file system and no threads, so two things differ from the desktop:
@@ -8,19 +8,16 @@
 //!   with the same messages. The page starts with the bundled sample checkpoint and dataset
 //!   (`?checkpoint=P&data=D` in the page's address names others; `&exec=LINE`, repeatable, runs
 //!   command lines after loading).
-//! - The session runs on the page's thread, one command per frame ([`app::Inline`]); a long
+//! - The session runs on the page's thread, one command per frame ([`Inline`]); a long
 //!   `run` holds the page until it ends.
 //!
 //! On other targets this crate is empty.
 
 #![cfg(target_arch = "wasm32")]
 
-#[path = "../../gui/app/mod.rs"]
-mod app;
-
-use app::backend::Inline;
-use app::{Backend, Event, LcsdApp};
 use lcsd::session::{parse, Command, Progress, Session, WorkerEvent};
+use lcsd_gui::app::backend::Inline;
+use lcsd_gui::app::{Backend, Event, LcsdApp};
 use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};

@@ -1,20 +1,9 @@
-//! The desktop explorer (`lcsd gui`, feature `gui`): the egui app of [`app`] in an eframe
-//! window drawn with OpenGL (glow), its session on a background thread. The same app runs in the
-//! browser (`ui/web`, served by `lcsd serve`).
+//! The desktop window of `lcsd gui`: the app in an eframe window drawn with OpenGL (glow), its
+//! session on [`lcsd::session::Worker`]'s thread, woken to repaint after every event.
 
-pub mod app;
-#[cfg(test)]
-mod tests;
-#[cfg(test)]
-mod tests_emb;
-#[cfg(test)]
-mod tests_recon;
-#[cfg(test)]
-mod tests_views;
-
+use crate::app::backend::Threaded;
+use crate::app::LcsdApp;
 use anyhow::{anyhow, Result};
-use app::backend::Threaded;
-use app::LcsdApp;
 use lcsd::session::Session;
 use std::process::ExitCode;
 
