@@ -72,16 +72,7 @@ pub struct EvalBenchReport {
 /// Rolls `ck` out `episodes` times per (sampler, batch, threads) and times each evaluation.
 pub fn run(ck: &Checkpoint, opts: &EvalBenchConfig) -> Result<EvalBenchReport> {
     let cfg = &ck.policy.cfg;
-    if opts.episodes == 0 {
-        return Err(EvalError::Invalid("--episodes must be at least 1".into()));
-    }
-    crate::limits::check_count(
-        "--episodes",
-        opts.episodes as u64,
-        crate::limits::MAX_EPISODES,
-        "MAX_EPISODES",
-    )
-    .map_err(|e| EvalError::Invalid(e.to_string()))?;
+    crate::eval::rollout::check_episodes(opts.episodes)?;
     if opts.batches.contains(&0) || opts.threads.contains(&0) {
         return Err(EvalError::Invalid(
             "--batch and --threads must be at least 1".into(),

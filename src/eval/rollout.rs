@@ -255,22 +255,28 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(usize, usize)) -> R
 }
 
 /// [`evaluate`] on an already opened checkpoint (`opts.checkpoint` is only recorded).
+/// `--episodes`: at least 1 and at most `MAX_EPISODES` (the evaluator's and `lcsd bench eval`'s rule).
+pub(crate) fn check_episodes(episodes: usize) -> Result<()> {
+    if episodes == 0 {
+        return Err(EvalError::Invalid("--episodes must be at least 1".into()));
+    }
+    crate::limits::check_count(
+        "--episodes",
+        episodes as u64,
+        crate::limits::MAX_EPISODES,
+        "MAX_EPISODES",
+    )
+    .map_err(|e| EvalError::Invalid(e.to_string()))
+}
+
 pub fn evaluate_loaded(
     ck: &Checkpoint,
     opts: &EvalOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<EvalSummary> {
-    if opts.episodes == 0 {
-        return Err(EvalError::Invalid("--episodes must be at least 1".into()));
-    }
-    crate::limits::check_count(
-        "--episodes",
-        opts.episodes as u64,
-        crate::limits::MAX_EPISODES,
-        "MAX_EPISODES",
-    )
-    .and_then(|()| crate::limits::check_threads("--threads", opts.threads))
-    .map_err(|e| EvalError::Invalid(e.to_string()))?;
+    check_episodes(opts.episodes)?;
+    crate::limits::check_threads("--threads", opts.threads)
+        .map_err(|e| EvalError::Invalid(e.to_string()))?;
     let cfg = &ck.policy.cfg;
     let trained_level = ck.meta.data.level;
     let level = opts.level.unwrap_or(trained_level);
