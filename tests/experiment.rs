@@ -441,3 +441,205 @@ fn a_decision_transformer_cell_is_evaluated_once_item4() {
     assert_eq!((cells[6], cells[7]), ("-", "-"), "{line}");
     assert_eq!(cells[8], "1/1", "{line}");
 }
+
+/// Issue 14, item 6: `experiment plan` writes the cells as independent lines, two local
+/// processes run them (as a scheduler would), and `experiment collect` merges their rows and run
+/// files; collecting again changes nothing; a row of another protocol and a conflicting second
+/// row of a cell are refused without writing anything.
+#[test]
+fn a_plan_runs_as_independent_lines_and_is_collected_item6() {
+    let dir = tempfile::tempdir().unwrap();
+    let proto = dir.path().join("protocol.toml");
+    std::fs::write(&proto, PROTOCOL).unwrap();
+    let results = dir.path().join("results.jsonl");
+    let work = dir.path().join("plan-work");
+    let plan_file = dir.path().join("plan.txt");
+    let bin = env!("CARGO_BIN_EXE_lcsd");
+    let plan_args = |extra: &[&str]| -> Output {
+        let mut v = vec![
+            "experiment",
+            "plan",
+            "--protocol",
+            p(&proto),
+            "--results",
+            p(&results),
+            "--work",
+            p(&work),
+            "--bin",
+            bin,
+        ];
+        v.extend_from_slice(extra);
+        ok(&v)
+    };
+    plan_args(&["--out", p(&plan_file)]);
+    let plan = std::fs::read_to_string(&plan_file).unwrap();
+    let lines: Vec<&str> = plan.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(lines.len(), 3, "{plan}");
+    assert!(
+        plan.starts_with("# lcsd experiment plan: protocol tiny"),
+        "{plan}"
+    );
+    for (l, cell) in lines.iter().zip([
+        "GoToLocal:lcsd:0",
+        "GoToLocal:lang-diffusion:0",
+        "GoToLocal:random:0",
+    ]) {
+        assert!(
+            l.starts_with("RAYON_NUM_THREADS=1 ") && l.contains(&format!("--only {cell} ")),
+            "{l}"
+        );
+    }
+    // The JSON form names the same cells with their outputs.
+    let o = plan_args(&["--format", "jsonl"]);
+    let js: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(js.len(), 3);
+    assert_eq!(js[0]["cell"], "GoToLocal:lcsd:0");
+    assert!(js[0]["results"]
+        .as_str()
+        .unwrap()
+        .ends_with("GoToLocal-lcsd-s0/results.jsonl"));
+    assert_eq!(js[0]["argv"][0], bin);
+
+    // Two processes at a time, each line through the shell, from another folder.
+    let elsewhere = tempfile::tempdir().unwrap();
+    for pair in lines.chunks(2) {
+        let children: Vec<_> = pair
+            .iter()
+            .map(|l| {
+                std::process::Command::new("sh")
+                    .arg("-c")
+                    .arg(l)
+                    .current_dir(elsewhere.path())
+                    .stdout(std::process::Stdio::piped())
+                    .stderr(std::process::Stdio::piped())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        for c in children {
+            let o = c.wait_with_output().unwrap();
+            assert!(o.status.success(), "{}", text(&o));
+        }
+    }
+    assert!(!results.exists(), "the lines write their own results files");
+
+    let collect = |extra: &[&str]| -> Output {
+        let mut v = vec![
+            "experiment",
+            "collect",
+            p(&work),
+            "--protocol",
+            p(&proto),
+            "--results",
+            p(&results),
+        ];
+        v.extend_from_slice(extra);
+        lcsd(&v)
+    };
+    let o = collect(&[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("3 rows appended"), "{}", text(&o));
+    let r = rows(&results);
+    let mut cells: Vec<String> = r
+        .iter()
+        .map(|x| format!("{}:{}", x["method"].as_str().unwrap(), x["seed"]))
+        .collect();
+    cells.sort();
+    assert_eq!(cells, ["lang-diffusion:0", "lcsd:0", "random:0"]);
+    // The run files, in the committed layout beside the results file.
+    let lcsd_row = r.iter().find(|x| x["method"] == "lcsd").unwrap();
+    let run = dir.path().join(lcsd_row["run_dir"].as_str().unwrap());
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "heldout.json",
+        "ddim-2.summary.json",
+        "ddpm-10.summary.json",
+    ] {
+        assert!(run.join(f).is_file(), "{} missing", run.join(f).display());
+    }
+    // Nothing left to plan; the table renders the collected rows.
+    let o = plan_args(&[]);
+    let left: Vec<String> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(String::from)
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    let o = ok(&[
+        "experiment",
+        "table",
+        "--results",
+        p(&results),
+        "--protocol",
+        p(&proto),
+    ]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("| GoToLocal | LCSD |"));
+
+    // Again: nothing changes.
+    let before = std::fs::read(&results).unwrap();
+    let o = collect(&[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("0 rows appended") && text(&o).contains("3 already there"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(std::fs::read(&results).unwrap(), before);
+
+    // A conflicting row of a collected cell: refused, naming the file; nothing written.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let mut changed = lcsd_row.clone();
+    changed["timestamp"] = "2000-01-01T00:00:00Z".into();
+    changed["run_dir"] = serde_json::Value::Null;
+    std::fs::write(
+        other.join("results.jsonl"),
+        format!("{}\n", serde_json::to_string(&changed).unwrap()),
+    )
+    .unwrap();
+    let o = lcsd(&[
+        "experiment",
+        "collect",
+        p(&other),
+        "--protocol",
+        p(&proto),
+        "--results",
+        p(&results),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("duplicates a different row") && text(&o).contains("other"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(std::fs::read(&results).unwrap(), before);
+
+    // A row of another protocol (one training field changed): refused, naming the hash.
+    let proto2 = dir.path().join("protocol2.toml");
+    std::fs::write(
+        &proto2,
+        PROTOCOL.replace("max_iterations = 3", "max_iterations = 4"),
+    )
+    .unwrap();
+    let results2 = dir.path().join("results2.jsonl");
+    let o = lcsd(&[
+        "experiment",
+        "collect",
+        p(&work),
+        "--protocol",
+        p(&proto2),
+        "--results",
+        p(&results2),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("was run under another protocol"),
+        "{}",
+        text(&o)
+    );
+    assert!(!results2.exists());
+}

@@ -139,14 +139,8 @@ pub fn with_candle_threads<T: Send>(
         .num_threads(threads.max(1))
         .build()
         .map_err(|e| ModelError::Batch(format!("cannot start {threads} threads: {e}")))?;
-    let before = std::env::var_os("RAYON_NUM_THREADS");
-    std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
-    let out = pool.install(f);
-    match before {
-        Some(v) => std::env::set_var("RAYON_NUM_THREADS", v),
-        None => std::env::remove_var("RAYON_NUM_THREADS"),
-    }
-    out
+    let _candle = crate::model::fused::CandleThreads::set(threads);
+    pool.install(f)
 }
 
 fn require_dt(cfg: &ModelConfig) -> Result<()> {

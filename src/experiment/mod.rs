@@ -45,10 +45,13 @@
 //! [`ExperimentError`], bounded reads and atomic writes), `labels` (the paper's numbers, method
 //! names), `protocol` ([`Protocol`], [`Plan`], [`Cell`], the hash), [`v1`], `results` ([`Row`],
 //! the results file), `cells` ([`CellFilter`], [`pending`]), `table` (the Markdown tables) and
-//! `run` ([`run()`]: data, training, evaluation and retrieval of each cell).
+//! `run` ([`run()`]: data, training, evaluation and retrieval of each cell); `distribute`
+//! ([`plan_lines`], [`collect`]: the cells as independent command lines for a scheduler over
+//! many machines, and the merge of the rows they wrote).
 
 mod cells;
 mod common;
+mod distribute;
 mod labels;
 mod protocol;
 mod results;
@@ -62,6 +65,10 @@ pub use cells::{estimate_seconds, pending, CellFilter};
 pub use common::{
     ExperimentError, DATA_SEED, DEFAULT_PROTOCOL, DEFAULT_RESULTS, DT_SLUG, HELDOUT_SEED, RANDOM,
     ROW_FORMAT, ROW_VERSION, TABLE_BEGIN, TABLE_END,
+};
+pub use distribute::{
+    cell_folder, collect, plan_lines, shell_quote, CollectReport, PlanOptions, PlannedCell,
+    CELL_RESULTS, RUN_FILES,
 };
 pub use labels::{mean_std, method_label, paper_success};
 pub use protocol::{canonical_json, Cell, MethodPlan, Plan, Protocol};

@@ -246,6 +246,57 @@ impl Block {
     }
 }
 
+impl Block {
+    /// [`Block::forward`] at inference (no dropout), read at one position per row: the output
+    /// at `pos[i]` of row `i` of `x` (W, N, H), as a causal `forward` over the whole window
+    /// would give it there: (W, H). The keys and values are those of every position (a causal
+    /// token sees all before it); the query, the attention, the projection and the MLP are
+    /// computed at the one position only, so a row of N tokens costs O(N) instead of O(N²)
+    /// (LISA's option selector, whose window is the episode so far, acts through this).
+    pub(super) fn forward_at(&self, x: &Tensor, heads: usize, pos: &[usize]) -> Result<Tensor> {
+        let (w, n, h) = x.dims3()?;
+        if pos.len() != w || pos.iter().any(|&p| p >= n) {
+            candle_core::bail!("forward_at: positions {pos:?} for {w} rows of {n} tokens");
+        }
+        let hd = h / heads;
+        let dev = x.device();
+        let qkv = linear3(&self.qkv, &self.ln1.forward(x)?)?.reshape((w, n, 3, heads, hd))?;
+        let part = |i: usize| -> Result<Tensor> {
+            qkv.narrow(2, i, 1)?
+                .squeeze(2)?
+                .transpose(1, 2)?
+                .contiguous() // (W, nh, N, hd)
+        };
+        let (k, v) = (part(1)?, part(2)?);
+        let rows = Tensor::from_vec(
+            pos.iter()
+                .enumerate()
+                .map(|(i, &p)| (i * n + p) as u32)
+                .collect::<Vec<_>>(),
+            w,
+            dev,
+        )?;
+        let q = qkv
+            .narrow(2, 0, 1)?
+            .reshape((w * n, h))?
+            .index_select(&rows, 0)?
+            .reshape((w, 1, heads, hd))?
+            .transpose(1, 2)?
+            .contiguous()?; // (W, nh, 1, hd)
+        let scores = (q.matmul(&k.t()?.contiguous()?)? / (hd as f64).sqrt())?; // (W, nh, 1, N)
+        let mask: Vec<f32> = (0..w * n)
+            .map(|i| if i % n > pos[i / n] { -1e9 } else { 0.0 })
+            .collect();
+        let mask = Tensor::from_vec(mask, (w, 1, 1, n), dev)?.to_dtype(x.dtype())?;
+        let p = softmax_last(&scores.broadcast_add(&mask)?)?;
+        let y = p.matmul(&v)?.transpose(1, 2)?.reshape((w, h))?; // (W, H)
+        let x_at = x.reshape((w * n, h))?.index_select(&rows, 0)?; // (W, H)
+        let x1 = (x_at + self.proj.forward(&y)?)?;
+        let m = self.fc.forward(&self.ln2.forward(&x1)?)?.relu()?;
+        &x1 + self.out.forward(&m)?
+    }
+}
+
 /// `x` (W, N, in) through `l` -> (W, N, out).
 pub(super) fn linear3(l: &Linear, x: &Tensor) -> Result<Tensor> {
     let (w, n, i) = x.dims3()?;
@@ -454,7 +505,7 @@ pub(super) fn causal_mask(n: usize, dtype: DType, dev: &Device) -> Result<Tensor
 }
 
 /// Softmax over the last dimension, in basic ops (autograd sees through it).
-fn softmax_last(x: &Tensor) -> Result<Tensor> {
+pub(super) fn softmax_last(x: &Tensor) -> Result<Tensor> {
     let max = x.max_keepdim(D::Minus1)?.detach();
     let e = x.broadcast_sub(&max)?.exp()?;
     e.broadcast_div(&e.sum_keepdim(D::Minus1)?)

@@ -177,15 +177,35 @@ impl OptionSelector {
         })
     }
 
-    /// The option before quantisation at every state: (N, T, option_dim), the output at step t
-    /// reading the instruction and the states up to t. `dropout_rng`: training (dropout masks
-    /// drawn from it), or `None` for inference. Positions past the timestep table use its last
-    /// row.
-    pub fn forward(&self, x: &SelectorInput, dropout_rng: Option<&mut ModelRng>) -> Result<Tensor> {
+    /// The option before quantisation at one state per episode: row `i` of the result
+    /// (N, option_dim) is [`OptionSelector::forward`]'s output at step `at[i]` of episode `i`
+    /// (inference, no dropout). All blocks but the last run over every token; the last only at
+    /// the one position ([`Block::forward_at`]), so choosing an option after T steps costs O(T)
+    /// in the last block rather than O(T²).
+    pub fn forward_at(&self, x: &SelectorInput, at: &[usize]) -> Result<Tensor> {
+        let (n, t, _) = x.states.dims3()?;
+        if at.len() != n || at.iter().any(|&a| a >= t) {
+            candle_core::bail!("option selector: steps {at:?} for {n} episodes of {t} steps");
+        }
+        let mut hs = self.tokens(x, &mut Dropout::new(0.0, None))?; // (N, 1 + T, H)
+        let Some((last, rest)) = self.blocks.split_last() else {
+            candle_core::bail!("option selector: no transformer block");
+        };
+        let mask = causal_mask(t + 1, self.head.weight.dtype(), x.states.device())?;
+        for b in rest {
+            hs = b.forward(&hs, self.cfg.heads, &mask, &mut Dropout::new(0.0, None))?;
+        }
+        // the instruction is token 0: step s is token s + 1
+        let pos: Vec<usize> = at.iter().map(|&a| a + 1).collect();
+        let y = last.forward_at(&hs, self.cfg.heads, &pos)?; // (N, H)
+        self.head.forward(&self.ln_f.forward(&y)?) // (N, option_dim)
+    }
+
+    /// The embedded tokens, instruction first: (N, 1 + T, H), after the LayerNorm and dropout.
+    fn tokens(&self, x: &SelectorInput, drop: &mut Dropout<'_>) -> Result<Tensor> {
         let (n, t, _) = x.states.dims3()?;
         let h = self.cfg.hidden;
         let dev = x.states.device().clone();
-        let mut drop = Dropout::new(self.cfg.dropout, dropout_rng);
         let last = self.cfg.max_timestep as u32 - 1;
         let ts: Vec<u32> = x.timesteps.iter().map(|&s| s.min(last)).collect();
         if ts.len() != n * t {
@@ -201,8 +221,18 @@ impl OptionSelector {
         let s_tok = (linear3(&self.embed_state, &x.states)? + time)?; // (N, T, H)
         let l_tok = self.embed_lang.forward(&x.text)?.reshape((n, 1, h))?; // (N, 1, H)
         let tokens = Tensor::cat(&[&l_tok, &s_tok], 1)?; // (N, 1 + T, H)
-        let mut hs = drop.apply(&self.embed_ln.forward(&tokens)?)?;
-        let mask = causal_mask(t + 1, self.head.weight.dtype(), &dev)?;
+        drop.apply(&self.embed_ln.forward(&tokens)?)
+    }
+
+    /// The option before quantisation at every state: (N, T, option_dim), the output at step t
+    /// reading the instruction and the states up to t. `dropout_rng`: training (dropout masks
+    /// drawn from it), or `None` for inference. Positions past the timestep table use its last
+    /// row.
+    pub fn forward(&self, x: &SelectorInput, dropout_rng: Option<&mut ModelRng>) -> Result<Tensor> {
+        let (_, t, _) = x.states.dims3()?;
+        let mut drop = Dropout::new(self.cfg.dropout, dropout_rng);
+        let mut hs = self.tokens(x, &mut drop)?;
+        let mask = causal_mask(t + 1, self.head.weight.dtype(), x.states.device())?;
         for b in &self.blocks {
             hs = b.forward(&hs, self.cfg.heads, &mask, &mut drop)?;
         }

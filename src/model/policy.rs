@@ -279,12 +279,9 @@ impl Policy {
             states: Tensor::from_vec(st, (r, width, s), &dev)?,
             timesteps: ts,
         };
-        let out = sel.forward(&x, None)?.to_vec3::<f32>()?; // (R, width, d)
-        let z: Vec<f32> = need
-            .iter()
-            .enumerate()
-            .flat_map(|(row, &i)| out[row][keep(&trackers[i])].clone())
-            .collect();
+        // each row's output at its current step (the last of its history)
+        let at: Vec<usize> = need.iter().map(|&i| keep(&trackers[i])).collect();
+        let z = sel.forward_at(&x, &at)?.flatten_all()?.to_vec1::<f32>()?; // (R · d)
         Ok(nearest_codes(&z, &self.code_vectors()?, self.cfg.skill_dim)
             .into_iter()
             .map(SkillId)

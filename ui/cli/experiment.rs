@@ -1,6 +1,8 @@
 //! `lcsd experiment`: the paper's BabyAI comparison as a committed protocol and results file.
 //! `run` trains and evaluates the cells that have no row yet and appends a row per finished
-//! cell; `table` regenerates the Markdown tables (and the README's block) from the rows.
+//! cell; `table` regenerates the Markdown tables (and the README's block) from the rows; `plan`
+//! writes the unfinished cells as independent command lines for a scheduler and `collect`
+//! merges the rows those lines wrote.
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
@@ -37,6 +39,84 @@ experiment.json. With --readme FILE the text between the lines \
 `<!-- experiment-table:begin -->` and `<!-- experiment-table:end -->` is replaced."
     )]
     Table(TableArgs),
+    /// Write every unfinished cell as an independent command line (for a Slurm job array, GNU
+    /// parallel over ssh, Ray): each line trains and evaluates one cell in its own folder with
+    /// its own results file.
+    #[command(
+        after_help = "Each line runs `lcsd experiment run --only LEVEL:METHOD:SEED` with --out \
+WORK/LEVEL-METHOD-sSEED and --results WORK/LEVEL-METHOD-sSEED/results.jsonl, so lines share no \
+file and run in any order on any machine that sees the protocol (and the text encoder it names: \
+set LCSD_MINILM_DIR there). A stopped line can be started again: training resumes and finished \
+evaluations are reused. Each line makes its own demonstrations (fast and deterministic). Then \
+`lcsd experiment collect WORK` merges the rows. Lines starting with # are comments."
+    )]
+    Plan(PlanArgs),
+    /// Merge the rows that a plan's lines (or any `experiment run --out DIR`) wrote into the
+    /// results file, with their run files.
+    #[command(
+        after_help = "Each DIR is a cell's folder (holding results.jsonl), a folder whose \
+folders are cells' folders (a plan's WORK), or a results file. Every row is checked before \
+anything is written: a row of another protocol hash, or a second different row of a cell that \
+the results file or another input already holds, is refused naming the file; a row already \
+there byte for byte is skipped (collecting twice changes nothing). Each new row's small run \
+files (config.toml, metrics.jsonl, heldout.json, SAMPLER.summary.json) are copied to its \
+run_dir beside the results file (docs/experiment/runs/...), unless --no-run-files."
+    )]
+    Collect(CollectArgs),
+}
+
+#[derive(Args)]
+struct PlanArgs {
+    /// The protocol (TOML), as the lines will name it.
+    #[arg(long, default_value = DEFAULT_PROTOCOL)]
+    protocol: PathBuf,
+    /// The results file whose rows say which cells are done.
+    #[arg(long, default_value = DEFAULT_RESULTS)]
+    results: PathBuf,
+    /// The work folder the lines write their cell folders in (shared or per machine).
+    #[arg(long, default_value = "out/experiment-plan")]
+    work: PathBuf,
+    /// The lcsd binary the lines run.
+    #[arg(long, default_value = "lcsd")]
+    bin: String,
+    /// Threads of each line (evaluation threads and RAYON_NUM_THREADS for training).
+    #[arg(long, default_value_t = 1, value_parser = lcsd::limits::parse_threads)]
+    threads: usize,
+    /// `lines` (shell lines with a commented header) or `jsonl` (one JSON object per cell: its
+    /// argv, environment, inputs and outputs).
+    #[arg(long, default_value = "lines", value_parser = ["lines", "jsonl"])]
+    format: String,
+    /// Write the plan to this file (atomically) instead of standard output.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Only these cells: LEVEL:METHOD:SEED, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    only: Option<Vec<String>>,
+    /// Only these levels (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    levels: Option<Vec<String>>,
+    /// Only these methods (comma-separated; `random` for the floor).
+    #[arg(long, value_delimiter = ',')]
+    methods: Option<Vec<String>>,
+    /// Only these training seeds (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    seeds: Option<Vec<u64>>,
+}
+
+#[derive(Args)]
+struct CollectArgs {
+    /// Cell folders, work folders of a plan, or results files.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// The protocol the rows must belong to (its hash).
+    #[arg(long, default_value = DEFAULT_PROTOCOL)]
+    protocol: PathBuf,
+    /// The results file the rows are appended to.
+    #[arg(long, default_value = DEFAULT_RESULTS)]
+    results: PathBuf,
+    /// Append the rows only; do not copy their run files.
+    #[arg(long)]
+    no_run_files: bool,
 }
 
 #[derive(Args)]
@@ -90,7 +170,116 @@ pub fn run(a: ExperimentArgs) -> Result<ExitCode> {
     match a.cmd {
         ExperimentCmd::Run(r) => run_cells(r),
         ExperimentCmd::Table(t) => table(t),
+        ExperimentCmd::Plan(p) => plan(p),
+        ExperimentCmd::Collect(c) => collect(c),
     }
+}
+
+fn plan(a: PlanArgs) -> Result<ExitCode> {
+    let plan = Protocol::load(&a.protocol)?;
+    let filter = CellFilter {
+        only: a.only,
+        levels: a.levels,
+        methods: a.methods,
+        seeds: a.seeds,
+    };
+    let selected = filter.select(&plan)?;
+    let res = experiment::read_results(&a.results)?;
+    for w in &res.warnings {
+        eprintln!("warning: {w}");
+    }
+    let todo = experiment::pending(&plan, &selected, &res.rows);
+    let opts = experiment::PlanOptions {
+        protocol: a.protocol.clone(),
+        work: a.work.clone(),
+        bin: a.bin,
+        threads: a.threads,
+    };
+    let lines = experiment::plan_lines(&plan, &todo, &opts);
+    let mut text = String::new();
+    if a.format == "jsonl" {
+        for l in &lines {
+            text.push_str(&serde_json::to_string(l)?);
+            text.push('\n');
+        }
+    } else {
+        let hashes: Vec<String> = plan
+            .levels
+            .iter()
+            .map(|&l| format!("{} {}", l.short_name(), &plan.hash(l)[..12]))
+            .collect();
+        text.push_str(&format!(
+            "# lcsd experiment plan: protocol {} ({}; {}), {} of {} selected cells without a row in {}\n",
+            plan.protocol.name,
+            a.protocol.display(),
+            hashes.join(", "),
+            todo.len(),
+            selected.len(),
+            a.results.display()
+        ));
+        text.push_str(&format!(
+            "# one independent line per cell; afterwards: lcsd experiment collect {} --protocol {} --results {}\n",
+            experiment::shell_quote(&a.work.display().to_string()),
+            experiment::shell_quote(&a.protocol.display().to_string()),
+            experiment::shell_quote(&a.results.display().to_string())
+        ));
+        if plan.protocol.encoder.contains("${") {
+            text.push_str(&format!(
+                "# the text encoder is {}: set the variables it names where the lines run\n",
+                plan.protocol.encoder
+            ));
+        }
+        for l in &lines {
+            text.push_str(&l.shell);
+            text.push('\n');
+        }
+    }
+    match &a.out {
+        Some(path) => {
+            write_file(path, &text)?;
+            eprintln!(
+                "{} cells planned ({} of the selection done already): {}",
+                lines.len(),
+                selected.len() - todo.len(),
+                path.display()
+            );
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn collect(a: CollectArgs) -> Result<ExitCode> {
+    let plan = Protocol::load(&a.protocol)?;
+    let copy_to = if a.no_run_files {
+        None
+    } else {
+        Some(
+            a.results
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."))
+                .to_path_buf(),
+        )
+    };
+    let r = experiment::collect(&plan, &a.dirs, &a.results, copy_to.as_deref())?;
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "{} rows appended to {} from {} results files ({} already there); {} run files copied{}",
+        r.added.len(),
+        a.results.display(),
+        r.sources.len(),
+        r.already,
+        r.files,
+        if r.added.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", r.added.join(", "))
+        }
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn hms(s: f64) -> String {

@@ -43,5 +43,5 @@ mod tests;
 
 pub use infer::FusedPolicy;
 pub use snapshot::ParamSnapshot;
-pub use threads::default_threads;
+pub use threads::{default_threads, CandleThreads};
 pub use trainer::{FusedGrads, FusedTrainer};

@@ -42,3 +42,36 @@ pub(super) fn make_pool(threads: usize) -> Option<Arc<rayon::ThreadPool>> {
     pools.insert(threads, pool.clone());
     Some(pool)
 }
+
+/// The number of threads candle's CPU matmuls use, set for as long as it lives: candle reads
+/// `RAYON_NUM_THREADS` at every matmul (and splits it over the current rayon pool), so this sets
+/// that variable and puts the old value back when dropped.
+///
+/// Used where rayon already runs work in parallel above candle (the evaluator's chunks of
+/// environments, the DT benchmark's thread counts): a matmul that splits itself again inside a
+/// busy pool waits on its own tasks, and a batched DT evaluation on 2 threads measured 6.7x
+/// slower with the variable unset than at 1 (414 s against 62 s for 128 GoToSeq episodes).
+/// Like every change of the environment it must not race another thread's `set_var`; the
+/// evaluator and the benchmark set it from the thread that starts their pool, before the work.
+#[must_use = "the setting lasts only as long as the guard"]
+pub struct CandleThreads {
+    before: Option<std::ffi::OsString>,
+}
+
+impl CandleThreads {
+    /// Candle's matmuls on `threads` threads (at least 1) until the guard is dropped.
+    pub fn set(threads: usize) -> CandleThreads {
+        let before = std::env::var_os("RAYON_NUM_THREADS");
+        std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
+        CandleThreads { before }
+    }
+}
+
+impl Drop for CandleThreads {
+    fn drop(&mut self) {
+        match self.before.take() {
+            Some(v) => std::env::set_var("RAYON_NUM_THREADS", v),
+            None => std::env::remove_var("RAYON_NUM_THREADS"),
+        }
+    }
+}

@@ -144,6 +144,38 @@ fn selector_never_reads_a_later_state_item2() -> R {
     Ok(())
 }
 
+/// Acting reads the selector at one step per episode ([`OptionSelector::forward_at`], the last
+/// block at that position only): the same options as the full forward at those steps, for one
+/// and two blocks, rows of different lengths (right-padded) and steps anywhere in the window.
+#[test]
+fn selector_read_at_one_step_equals_the_full_forward_there_item2() -> R {
+    for layers in [1, 2] {
+        let cfg = DtConfig {
+            layers,
+            ..tiny(0.3)
+        };
+        let store = ParamStore::new(9 + layers as u64);
+        let sel = OptionSelector::new(&cfg, S, L, D, store.var_builder())?;
+        let x = input(4, 7, 21, DType::F32)?;
+        let full = sel.forward(&x, None)?.to_vec3::<f32>()?;
+        let at = [6, 0, 3, 5];
+        let one = sel.forward_at(&x, &at)?.to_vec2::<f32>()?;
+        for (i, &a) in at.iter().enumerate() {
+            for k in 0..D {
+                let (f, o) = (full[i][a][k], one[i][k]);
+                assert!(
+                    (f - o).abs() <= 1e-5 * (1.0 + f.abs()),
+                    "layers {layers}, episode {i}, step {a}: {o} against {f}"
+                );
+            }
+        }
+        // Out-of-window steps are an error, not a panic.
+        assert!(sel.forward_at(&x, &[7, 0, 0, 0]).is_err());
+        assert!(sel.forward_at(&x, &[0, 0]).is_err());
+    }
+    Ok(())
+}
+
 #[test]
 fn selector_names_count_and_seeded_dropout_item2() -> R {
     let cfg = tiny(0.3);
