@@ -526,20 +526,19 @@ fn a_plan_runs_as_independent_lines_and_is_collected_item6() {
     }
     assert!(!results.exists(), "the lines write their own results files");
 
-    let collect = |extra: &[&str]| -> Output {
-        let mut v = vec![
+    let collect_into = |from: &Path, proto: &Path, results: &Path| -> Output {
+        lcsd(&[
             "experiment",
             "collect",
-            p(&work),
+            p(from),
             "--protocol",
-            p(&proto),
+            p(proto),
             "--results",
-            p(&results),
-        ];
-        v.extend_from_slice(extra);
-        lcsd(&v)
+            p(results),
+        ])
     };
-    let o = collect(&[]);
+    let collect = || collect_into(&work, &proto, &results);
+    let o = collect();
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("3 rows appended"), "{}", text(&o));
     let r = rows(&results);
@@ -581,7 +580,7 @@ fn a_plan_runs_as_independent_lines_and_is_collected_item6() {
 
     // Again: nothing changes.
     let before = std::fs::read(&results).unwrap();
-    let o = collect(&[]);
+    let o = collect();
     assert!(o.status.success(), "{}", text(&o));
     assert!(
         text(&o).contains("0 rows appended") && text(&o).contains("3 already there"),
@@ -601,15 +600,7 @@ fn a_plan_runs_as_independent_lines_and_is_collected_item6() {
         format!("{}\n", serde_json::to_string(&changed).unwrap()),
     )
     .unwrap();
-    let o = lcsd(&[
-        "experiment",
-        "collect",
-        p(&other),
-        "--protocol",
-        p(&proto),
-        "--results",
-        p(&results),
-    ]);
+    let o = collect_into(&other, &proto, &results);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("duplicates a different row") && text(&o).contains("other"),
@@ -626,15 +617,7 @@ fn a_plan_runs_as_independent_lines_and_is_collected_item6() {
     )
     .unwrap();
     let results2 = dir.path().join("results2.jsonl");
-    let o = lcsd(&[
-        "experiment",
-        "collect",
-        p(&work),
-        "--protocol",
-        p(&proto2),
-        "--results",
-        p(&results2),
-    ]);
+    let o = collect_into(&work, &proto2, &results2);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("was run under another protocol"),

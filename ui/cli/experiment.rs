@@ -89,7 +89,14 @@ struct PlanArgs {
     /// Write the plan to this file (atomically) instead of standard output.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Only these cells: LEVEL:METHOD:SEED, comma-separated.
+    #[command(flatten)]
+    filter: FilterArgs,
+}
+
+/// Which cells `run` and `plan` take (all `None`: every cell of the protocol).
+#[derive(Args)]
+struct FilterArgs {
+    /// Only these cells: LEVEL:METHOD:SEED, comma-separated (e.g. BossLevel:lcsd:0).
     #[arg(long, value_delimiter = ',')]
     only: Option<Vec<String>>,
     /// Only these levels (comma-separated).
@@ -101,6 +108,17 @@ struct PlanArgs {
     /// Only these training seeds (comma-separated).
     #[arg(long, value_delimiter = ',')]
     seeds: Option<Vec<u64>>,
+}
+
+impl From<FilterArgs> for CellFilter {
+    fn from(a: FilterArgs) -> CellFilter {
+        CellFilter {
+            only: a.only,
+            levels: a.levels,
+            methods: a.methods,
+            seeds: a.seeds,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -130,18 +148,8 @@ struct RunArgs {
     /// Work folder for the demonstrations and the runs (not committed).
     #[arg(long, default_value = "out/experiment")]
     out: PathBuf,
-    /// Only these cells: LEVEL:METHOD:SEED, comma-separated (e.g. BossLevel:lcsd:0).
-    #[arg(long, value_delimiter = ',')]
-    only: Option<Vec<String>>,
-    /// Only these levels (comma-separated).
-    #[arg(long, value_delimiter = ',')]
-    levels: Option<Vec<String>>,
-    /// Only these methods (comma-separated; `random` for the floor).
-    #[arg(long, value_delimiter = ',')]
-    methods: Option<Vec<String>>,
-    /// Only these training seeds (comma-separated).
-    #[arg(long, value_delimiter = ',')]
-    seeds: Option<Vec<u64>>,
+    #[command(flatten)]
+    filter: FilterArgs,
     /// Evaluation threads (0 = all cores).
     #[arg(long, default_value_t = 0, value_parser = lcsd::limits::parse_threads)]
     threads: usize,
@@ -177,13 +185,7 @@ pub fn run(a: ExperimentArgs) -> Result<ExitCode> {
 
 fn plan(a: PlanArgs) -> Result<ExitCode> {
     let plan = Protocol::load(&a.protocol)?;
-    let filter = CellFilter {
-        only: a.only,
-        levels: a.levels,
-        methods: a.methods,
-        seeds: a.seeds,
-    };
-    let selected = filter.select(&plan)?;
+    let selected = CellFilter::from(a.filter).select(&plan)?;
     let res = experiment::read_results(&a.results)?;
     for w in &res.warnings {
         eprintln!("warning: {w}");
@@ -299,12 +301,7 @@ fn run_cells(a: RunArgs) -> Result<ExitCode> {
         out: a.out.clone(),
         results: a.results.clone(),
         threads: a.threads,
-        filter: CellFilter {
-            only: a.only,
-            levels: a.levels,
-            methods: a.methods,
-            seeds: a.seeds,
-        },
+        filter: a.filter.into(),
         dry_run: a.dry_run,
     };
     let pb = ProgressBar::new(1);
