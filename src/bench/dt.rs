@@ -122,13 +122,6 @@ pub fn workload() -> ModelConfig {
     ModelConfig::babyai(Method::LangDt)
 }
 
-/// The 1-, 5- and 15-minute load averages (Linux; `None` elsewhere).
-pub fn load_average() -> Option<[f64; 3]> {
-    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
-    let mut it = s.split_whitespace().map(|x| x.parse::<f64>().ok());
-    Some([it.next()??, it.next()??, it.next()??])
-}
-
 /// Runs `f` with candle's CPU operations on `threads` threads: a rayon pool of that size and
 /// `RAYON_NUM_THREADS` (which candle reads at every matmul) set to it, restored afterwards.
 pub fn with_candle_threads<T: Send>(
@@ -202,7 +195,7 @@ pub fn time_dt_act(cfg: &ModelConfig, b: usize, repeats: usize, inner: usize) ->
 pub fn run(workload: &str, cfg: &ModelConfig, opts: &DtBenchConfig) -> Result<DtBenchReport> {
     require_dt(cfg)?;
     let params = Model::init(cfg, 0)?.num_params();
-    let load_average_before = load_average();
+    let load_average_before = super::load_average();
     let mut train = Vec::new();
     for &threads in &opts.threads {
         for shape in &opts.batches {
@@ -245,7 +238,7 @@ pub fn run(workload: &str, cfg: &ModelConfig, opts: &DtBenchConfig) -> Result<Dt
         train,
         act,
         load_average_before,
-        load_average_after: load_average(),
+        load_average_after: super::load_average(),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     })
 }

@@ -63,7 +63,7 @@ pub struct EvalBenchReport {
     pub level: Level,
     pub first_seed: u64,
     pub figures: Vec<EvalFigure>,
-    /// `/proc/loadavg` when the timings started and ended (see [`super::dt::load_average`]).
+    /// `/proc/loadavg` when the timings started and ended (see [`super::load_average`]).
     pub load_average_before: Option<[f64; 3]>,
     pub load_average_after: Option<[f64; 3]>,
     pub cores: usize,
@@ -102,7 +102,7 @@ pub fn run(ck: &Checkpoint, opts: &EvalBenchConfig) -> Result<EvalBenchReport> {
     for &s in &all {
         ck.cache.get(&generate(level, s).env.mission)?;
     }
-    let load_average_before = super::dt::load_average();
+    let load_average_before = super::load_average();
     let mut figures = Vec::new();
     for sampler in &samplers {
         for &batch in &opts.batches {
@@ -165,7 +165,7 @@ pub fn run(ck: &Checkpoint, opts: &EvalBenchConfig) -> Result<EvalBenchReport> {
         first_seed: seeds.start,
         figures,
         load_average_before,
-        load_average_after: super::dt::load_average(),
+        load_average_after: super::load_average(),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     })
 }

@@ -210,6 +210,10 @@ pub struct ModelBenchReport {
     pub params: usize,
     pub train: Vec<TrainFigure>,
     pub act: Vec<ActFigure>,
+    /// `/proc/loadavg` when the timings started and ended ([`super::load_average`]; see
+    /// [`super::busy_note`]).
+    pub load_average_before: Option<[f64; 3]>,
+    pub load_average_after: Option<[f64; 3]>,
 }
 
 /// The sampler's name in reports.
@@ -225,6 +229,7 @@ pub fn sampler_name(s: &SamplerSpec, diffusion_steps: usize) -> String {
 pub fn run(workload: &str, cfg: &ModelConfig, opts: &ModelBenchConfig) -> Result<ModelBenchReport> {
     let batch = Batch::synthetic(cfg, opts.batch, opts.traj_len, 0)?;
     let params = Model::init(cfg, 0)?.num_params();
+    let load_average_before = super::load_average();
     let mut train = Vec::new();
     for &threads in &opts.threads {
         let t = time_fused_train_step(cfg, &batch, threads, opts.repeats, 5)?;
@@ -257,6 +262,8 @@ pub fn run(workload: &str, cfg: &ModelConfig, opts: &ModelBenchConfig) -> Result
         params,
         train,
         act,
+        load_average_before,
+        load_average_after: super::load_average(),
     })
 }
 
@@ -295,7 +302,18 @@ mod tests {
             k.sort();
             k
         };
-        assert_eq!(keys(&v), ["act", "method", "params", "train", "workload"]);
+        assert_eq!(
+            keys(&v),
+            [
+                "act",
+                "load_average_after",
+                "load_average_before",
+                "method",
+                "params",
+                "train",
+                "workload"
+            ]
+        );
         assert_eq!(v["workload"], "tiny");
         assert_eq!(v["method"], "lcsd");
         assert_eq!(v["params"], Model::init(&cfg, 0)?.num_params());

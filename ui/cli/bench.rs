@@ -38,6 +38,10 @@ pub enum BenchCmd {
         /// Print JSON (the default; accepted for symmetry with `bench env --json`).
         #[arg(long)]
         json: bool,
+        /// Refuse to time anything when the load average says the machine is busy (other work
+        /// on the cores); without it a busy machine only gets a warning on stderr.
+        #[arg(long)]
+        require_quiet: bool,
     },
     /// Inference time per episode: real rollouts of a checkpoint on evaluation level seeds, the
     /// evaluator's lockstep loop at each batch (environments per policy call) and thread count;
@@ -68,6 +72,9 @@ pub enum BenchCmd {
         /// Print JSON (the default prints JSON too, plus a table on stderr).
         #[arg(long)]
         json: bool,
+        /// Refuse to time anything when the load average says the machine is busy.
+        #[arg(long)]
+        require_quiet: bool,
     },
     /// Environment throughput per level: resets/s, random steps/s, bot demos/s and bot env-steps/s,
     /// single-threaded and on all cores, with the ratio to MiniGrid 3.2.0's figures.
@@ -95,6 +102,28 @@ pub enum BenchCmd {
     },
 }
 
+/// The cores, for the load-average verdict.
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// With `--require-quiet`, an error when the machine is busy now ([`lcsd::bench::busy_note`]).
+fn check_quiet(require: bool) -> Result<()> {
+    if require {
+        if let Some(n) = lcsd::bench::busy_note(lcsd::bench::load_average(), cores()) {
+            anyhow::bail!("--require-quiet: {n}");
+        }
+    }
+    Ok(())
+}
+
+/// The warning on stderr when the load average before the timings says the machine was busy.
+fn warn_if_busy(before: Option<[f64; 3]>) {
+    if let Some(n) = lcsd::bench::busy_note(before, cores()) {
+        eprintln!("warning: {n}");
+    }
+}
+
 pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
     match cmd {
         BenchCmd::Train {
@@ -102,7 +131,9 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
             repeats,
             threads,
             json: _,
+            require_quiet,
         } => {
+            check_quiet(require_quiet)?;
             use lcsd::bench::model as bench;
             use lcsd::model::{Method, ModelConfig};
             let threads = default_threads(threads);
@@ -120,6 +151,7 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
                     };
                     let cfg = lcsd::bench::dt::workload();
                     let report = lcsd::bench::dt::run("dt", &cfg, &opts)?;
+                    warn_if_busy(report.load_average_before);
                     println!("{}", serde_json::to_string_pretty(&report)?);
                     return Ok(ExitCode::SUCCESS);
                 }
@@ -131,6 +163,7 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
                 ..Default::default()
             };
             let report = bench::run(label, &cfg, &opts)?;
+            warn_if_busy(report.load_average_before);
             println!("{}", serde_json::to_string_pretty(&report)?);
             Ok(ExitCode::SUCCESS)
         }
@@ -143,7 +176,9 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
             sampler,
             seed,
             json: _,
+            require_quiet,
         } => {
+            check_quiet(require_quiet)?;
             let ck = lcsd::checkpoint::Checkpoint::open(&checkpoint)?;
             let samplers = sampler
                 .iter()
@@ -159,6 +194,7 @@ pub fn run(cmd: BenchCmd) -> Result<ExitCode> {
                 seed,
             };
             let report = lcsd::bench::eval::run(&ck, &opts)?;
+            warn_if_busy(report.load_average_before);
             for f in &report.figures {
                 eprintln!(
                     "{:<12} batch {:>3}, {} thread(s): {} episodes, {} steps, {:.1} s: {:.3} s/episode, {:.3} ms/step ({} successes)",
