@@ -115,9 +115,7 @@ pub fn run(ck: &Checkpoint, opts: &EvalBenchConfig) -> Result<EvalBenchReport> {
                     })?;
                 let chunks: Vec<(usize, &[u64])> = all.chunks(batch).enumerate().collect();
                 // as the evaluator: candle's matmuls get the threads the chunks leave over
-                let _candle = crate::model::fused::CandleThreads::set(
-                    threads / threads.min(chunks.len()).max(1),
-                );
+                let _candle = crate::model::fused::CandleThreads::for_chunks(threads, chunks.len());
                 let (tx, _rx) = mpsc::channel::<usize>();
                 let t0 = Instant::now();
                 let records: Vec<_> = pool.install(|| {

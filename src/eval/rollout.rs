@@ -324,8 +324,7 @@ pub fn evaluate_loaded(
     let chunks: Vec<(usize, &[u64])> = all.chunks(CHUNK).enumerate().collect();
     // The chunks run in parallel; candle's matmuls (the DT policies act through them) get the
     // threads the chunks leave over, so that a matmul never splits itself inside a busy pool.
-    let _candle =
-        crate::model::fused::CandleThreads::set(threads / threads.min(chunks.len()).max(1));
+    let _candle = crate::model::fused::CandleThreads::for_chunks(threads, chunks.len());
     let total = all.len();
     let t0 = Instant::now();
     let (tx, rx) = mpsc::channel::<usize>();

@@ -194,7 +194,7 @@ fn key(r: &Row) -> String {
 }
 
 /// A run folder's files to copy: (source, name under the destination).
-fn run_files(run: &Path) -> Result<Vec<(PathBuf, String)>> {
+fn run_files(run: &Path) -> Vec<(PathBuf, String)> {
     let mut out: Vec<(PathBuf, String)> = RUN_FILES
         .iter()
         .map(|f| (run.join(f), f.to_string()))
@@ -211,7 +211,7 @@ fn run_files(run: &Path) -> Result<Vec<(PathBuf, String)>> {
             }
         }
     }
-    Ok(out)
+    out
 }
 
 /// Merges the rows under `inputs` into `results` (see the module documentation). With
@@ -312,7 +312,7 @@ pub fn collect(
             let dest = root.join(rd);
             std::fs::create_dir_all(&dest)
                 .map_err(|e| file_err(&dest, format!("creating: {e}")))?;
-            for (src, name) in run_files(&base.join(rd))? {
+            for (src, name) in run_files(&base.join(rd)) {
                 let bytes =
                     std::fs::read(&src).map_err(|e| file_err(&src, format!("reading: {e}")))?;
                 crate::tmpfile::write_atomic(&dest.join(&name), &bytes)

@@ -228,13 +228,7 @@ impl Block {
         let (w, n, h) = x.dims3()?;
         let hd = h / heads;
         let qkv = linear3(&self.qkv, x)?.reshape((w, n, 3, heads, hd))?;
-        let part = |i: usize| -> Result<Tensor> {
-            qkv.narrow(2, i, 1)?
-                .squeeze(2)?
-                .transpose(1, 2)?
-                .contiguous() // (W, nh, N, hd)
-        };
-        let (q, k, v) = (part(0)?, part(1)?, part(2)?);
+        let (q, k, v) = (heads_of(&qkv, 0)?, heads_of(&qkv, 1)?, heads_of(&qkv, 2)?);
         let scores = (q.matmul(&k.t()?.contiguous()?)? / (hd as f64).sqrt())?; // (W, nh, N, N)
         let p = drop.apply(&softmax_last(&scores.broadcast_add(mask)?)?)?;
         let y = p
@@ -244,9 +238,7 @@ impl Block {
             .reshape((w, n, h))?; // (W, N, H)
         linear3(&self.proj, &y)
     }
-}
 
-impl Block {
     /// [`Block::forward`] at inference (no dropout), read at one position per row: the output
     /// at `pos[i]` of row `i` of `x` (W, N, H), as a causal `forward` over the whole window
     /// would give it there: (W, H). The keys and values are those of every position (a causal
@@ -261,13 +253,7 @@ impl Block {
         let hd = h / heads;
         let dev = x.device();
         let qkv = linear3(&self.qkv, &self.ln1.forward(x)?)?.reshape((w, n, 3, heads, hd))?;
-        let part = |i: usize| -> Result<Tensor> {
-            qkv.narrow(2, i, 1)?
-                .squeeze(2)?
-                .transpose(1, 2)?
-                .contiguous() // (W, nh, N, hd)
-        };
-        let (k, v) = (part(1)?, part(2)?);
+        let (k, v) = (heads_of(&qkv, 1)?, heads_of(&qkv, 2)?);
         let rows = Tensor::from_vec(
             pos.iter()
                 .enumerate()
@@ -295,6 +281,15 @@ impl Block {
         let m = self.fc.forward(&self.ln2.forward(&x1)?)?.relu()?;
         &x1 + self.out.forward(&m)?
     }
+}
+
+/// Queries (`i` = 0), keys (1) or values (2) of `qkv` (W, N, 3, nh, hd), one matrix per head:
+/// (W, nh, N, hd).
+fn heads_of(qkv: &Tensor, i: usize) -> Result<Tensor> {
+    qkv.narrow(2, i, 1)?
+        .squeeze(2)?
+        .transpose(1, 2)?
+        .contiguous()
 }
 
 /// `x` (W, N, in) through `l` -> (W, N, out).

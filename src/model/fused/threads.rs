@@ -65,6 +65,12 @@ impl CandleThreads {
         std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
         CandleThreads { before }
     }
+
+    /// Candle's share when `chunks` pieces of work run in parallel on `threads` threads: the
+    /// threads the chunks leave over (1 when there are at least as many chunks as threads).
+    pub fn for_chunks(threads: usize, chunks: usize) -> CandleThreads {
+        CandleThreads::set(threads / threads.min(chunks).max(1))
+    }
 }
 
 impl Drop for CandleThreads {
