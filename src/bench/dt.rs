@@ -224,6 +224,7 @@ pub fn run(workload: &str, cfg: &ModelConfig, opts: &DtBenchConfig) -> Result<Dt
                 batch: b,
                 sampler: action_choice_name(cfg, &cfg.sampler),
                 ms_per_action: t,
+                speed: None,
             });
         }
     }

@@ -187,14 +187,26 @@ impl FusedPolicy {
             .collect())
     }
 
-    /// Per-block constant part of the pre-activations for these rows: `b_h + W_ctx[state] s +
-    /// W_ctx[cond] c` (rows · w_j each).
-    fn base(&self, obs: &[f32], cond: &[f32], rows: usize, cdim: usize) -> Vec<Vec<f32>> {
-        let (s, th) = (self.cfg.state_dim, self.cfg.time_hidden);
+    /// The column blocks a block's output features are held in: two halves, one per thread, when
+    /// `split` (and the layer is wide enough to pay for the hand-over), else one.
+    fn feature_blocks(w: usize, split: bool) -> Vec<Range<usize>> {
+        if split && w >= 64 {
+            vec![0..w / 2, w / 2..w]
+        } else {
+            std::iter::once(0..w).collect()
+        }
+    }
+
+    /// Per denoiser block and output-feature block, the constant part of the pre-activations for
+    /// these rows: `b_h + W_ctx[state] s + W_ctx[cond] c` (rows × features of the block),
+    /// computed at the block's full width and then cut into its column blocks.
+    fn base(&self, obs: &[f32], cond: &[f32], st: &RowState, cdim: usize) -> Vec<Vec<Vec<f32>>> {
+        let (s, th, rows) = (self.cfg.state_dim, self.cfg.time_hidden, st.rows);
         self.hidden
             .iter()
             .zip(&self.context)
-            .map(|(h, c)| {
+            .zip(&st.blocks)
+            .map(|((h, c), blocks)| {
                 let mut y = vec![0f32; rows * h.out];
                 if let Some(c) = c {
                     let w = c.view().wmat();
@@ -207,80 +219,121 @@ impl FusedPolicy {
                     );
                 }
                 add_bias(&mut y, h.b.as_ref().unwrap());
-                y
+                if blocks.len() == 1 {
+                    return vec![y];
+                }
+                blocks
+                    .iter()
+                    .map(|f| {
+                        y.chunks_exact(h.out)
+                            .flat_map(|row| &row[f.clone()])
+                            .copied()
+                            .collect()
+                    })
+                    .collect()
             })
             .collect()
     }
 
-    /// ε̂ for `rows` rows at timestep t: `x` (rows · A) -> `e` (rows · A). `split` shares each
-    /// layer's output features between two threads (batch 1, where a step is a chain of
-    /// matrix-vector products bound by memory bandwidth).
-    fn denoise(&self, st: &mut RowState, x: &[f32], t: usize, e: &mut [f32], split: bool) {
+    /// An input held in column blocks, as [`FusedPolicy::denoise`] reads it: the blocks
+    /// themselves, or for a single row (where the blocks laid end to end are the row) one
+    /// contiguous copy, so that a single row's products read the whole input at once (a cheap
+    /// copy of one row; the explorer's batch-1 transcript is byte-identical to before the split).
+    fn input_blocks<'v>(
+        ys: &'v [Vec<f32>],
+        blocks: &[Range<usize>],
+        rows: usize,
+        joined: &'v mut Vec<f32>,
+    ) -> Vec<(&'v [f32], Range<usize>)> {
+        if rows == 1 && ys.len() > 1 {
+            joined.clear();
+            ys.iter().for_each(|y| joined.extend_from_slice(y));
+            let w = joined.len();
+            vec![(&joined[..], 0..w)]
+        } else {
+            ys.iter()
+                .map(Vec::as_slice)
+                .zip(blocks.iter().cloned())
+                .collect()
+        }
+    }
+
+    /// ε̂ for the rows of `st` at timestep t: `x` (rows · A) -> `e` (rows · A). Each block's
+    /// output features are computed in the column blocks of `st.blocks`, two of them on two
+    /// threads at once: each thread then reads half of the weights for all rows, where splitting
+    /// the rows would have both threads stream all the weights (GEMMs at these sizes are bound
+    /// by moving the weights: batch 64 at 2 threads measured slower than at 1 that way).
+    fn denoise(&self, st: &mut RowState, x: &[f32], t: usize, e: &mut [f32]) {
         let nb = self.hidden.len();
         let rows = st.rows;
+        let a = self.out.out;
         for j in 0..nb {
             let h = self.hidden[j].view();
             let (done, rest) = st.ys.split_at_mut(j);
-            let input: &[f32] = if j == 0 { x } else { &done[j - 1] };
-            let p = &mut st.pre[j];
-            let y = &mut rest[0];
+            // The input in its column blocks: (values, its features).
+            let input: Vec<(&[f32], Range<usize>)> = if j == 0 {
+                vec![(x, 0..a)]
+            } else {
+                Self::input_blocks(&done[j - 1], &st.blocks[j - 1], rows, &mut st.joined)
+            };
             let tp = self.time_proj[j]
                 .as_ref()
                 .map(|tp| &tp[t * h.out..(t + 1) * h.out]);
             let skip = if self.cfg.skips {
-                Denoiser::skip_source(nb, j).map(|s| &done[s][..])
+                Denoiser::skip_source(nb, j).map(|s| &done[s])
             } else {
                 None
             };
-            let base = &st.base[j];
-            let half = |lo: usize, hi: usize, p: &mut [f32], y: &mut [f32]| {
-                // output features lo..hi of the single row
-                let hl = Lin {
-                    w: &h.w[lo * h.inp..hi * h.inp],
-                    b: None,
-                    inp: h.inp,
-                    out: hi - lo,
-                    gw: None,
-                    gb: None,
-                };
-                p.copy_from_slice(&base[lo..hi]);
-                hl.fwd(Mat::new(input, 1, h.inp), p, true);
+            let (base, blocks) = (&st.base[j], &st.blocks[j]);
+            let block = |bi: usize, p: &mut Vec<f32>, y: &mut Vec<f32>| {
+                let f = &blocks[bi];
+                let w = Mat::new(&h.w[f.start * h.inp..f.end * h.inp], f.len(), h.inp);
+                p.copy_from_slice(&base[bi]);
+                for (xb, xf) in &input {
+                    gemm_into(
+                        p,
+                        Mat::new(xb, rows, xf.len()),
+                        w.cols(xf.start, xf.end).t(),
+                        true,
+                    );
+                }
                 if let Some(tp) = tp {
-                    add_into(p, &tp[lo..hi]);
+                    add_bias(p, &tp[f.clone()]);
                 }
                 mish_forward(p, y);
                 if let Some(sk) = skip {
-                    add_into(y, &sk[lo..hi]);
+                    // The source block has this block's width, so the same column blocks.
+                    add_into(y, &sk[bi]);
                 }
             };
-            if split && rows == 1 && h.out >= 64 {
-                let mid = h.out / 2;
-                let (p0, p1) = p.split_at_mut(mid);
-                let (y0, y1) = y.split_at_mut(mid);
-                rayon::join(|| half(0, mid, p0, y0), || half(mid, h.out, p1, y1));
-            } else if rows == 1 {
-                half(0, h.out, p, y);
+            let (pre, ys) = (&mut st.pre[j], &mut rest[0]);
+            if blocks.len() == 2 {
+                let (p0, p1) = pre.split_at_mut(1);
+                let (y0, y1) = ys.split_at_mut(1);
+                rayon::join(
+                    || block(0, &mut p0[0], &mut y0[0]),
+                    || block(1, &mut p1[0], &mut y1[0]),
+                );
             } else {
-                p.copy_from_slice(base);
-                h.fwd(Mat::new(input, rows, h.inp), p, true);
-                if let Some(tp) = tp {
-                    add_bias(p, tp);
-                }
-                mish_forward(p, y);
-                if let Some(sk) = skip {
-                    add_into(y, sk);
-                }
+                block(0, &mut pre[0], &mut ys[0]);
             }
         }
-        self.out
-            .view()
-            .fwd(Mat::new(&st.ys[nb - 1], rows, self.out.inp), e, false);
+        let out = self.out.view();
+        let last = Self::input_blocks(&st.ys[nb - 1], &st.blocks[nb - 1], rows, &mut st.joined);
+        for (i, (yb, f)) in last.into_iter().enumerate() {
+            gemm_into(
+                e,
+                Mat::new(yb, rows, f.len()),
+                out.wmat().cols(f.start, f.end).t(),
+                i > 0,
+            );
+        }
         add_bias(e, self.out.b.as_ref().unwrap());
     }
 
     /// One action per row (see [`Policy::act`](crate::model::Policy::act)); `obs` (B · S), `text` (B · L). With a
-    /// thread pool, the rows are split between two threads (batch ≥ 2) or each layer's outputs
-    /// are (batch 1); the result does not depend on it beyond float rounding.
+    /// thread pool, each layer's output features are split between two threads (see
+    /// [`FusedPolicy::denoise`]); the result does not depend on it beyond float rounding.
     pub fn act(
         &self,
         obs: &[f32],
@@ -331,52 +384,30 @@ impl FusedPolicy {
             let scale = cfg.text_input_scale();
             (text.iter().map(|v| v * scale).collect(), l, vec![None; b])
         };
-        let parallel = self.pool.is_some();
-        let parts: Vec<Range<usize>> = if parallel && b >= 2 {
-            vec![0..b / 2, b / 2..b]
-        } else {
-            std::iter::once(0..b).collect()
-        };
-        let mut states: Vec<RowState> = parts
+        let split = self.pool.is_some();
+        let blocks: Vec<Vec<Range<usize>>> = self
+            .hidden
             .iter()
-            .map(|r| {
-                let rows = r.len();
-                RowState {
-                    rows,
-                    base: self.base(
-                        &obs[r.start * s..r.end * s],
-                        &cond[r.start * cdim..r.end * cdim],
-                        rows,
-                        cdim,
-                    ),
-                    pre: self
-                        .hidden
-                        .iter()
-                        .map(|h| vec![0f32; rows * h.out])
-                        .collect(),
-                    ys: self
-                        .hidden
-                        .iter()
-                        .map(|h| vec![0f32; rows * h.out])
-                        .collect(),
-                }
-            })
+            .map(|h| Self::feature_blocks(h.out, split))
             .collect();
-        let split = parallel && b == 1;
+        let zeros = |blocks: &[Vec<Range<usize>>]| -> Vec<Vec<Vec<f32>>> {
+            blocks
+                .iter()
+                .map(|bs| bs.iter().map(|f| vec![0f32; b * f.len()]).collect())
+                .collect()
+        };
+        let mut state = RowState {
+            rows: b,
+            base: Vec::new(),
+            pre: zeros(&blocks),
+            ys: zeros(&blocks),
+            blocks,
+            joined: Vec::new(),
+        };
+        state.base = self.base(obs, &cond, &state, cdim);
         let eps = |x: &[f32], t: usize| -> candle_core::Result<Vec<f32>> {
             let mut e = vec![0f32; b * a];
-            if states.len() == 2 {
-                let h = parts[0].len() * a;
-                let (x0, x1) = x.split_at(h);
-                let (e0, e1) = e.split_at_mut(h);
-                let (s0, s1) = states.split_at_mut(1);
-                rayon::join(
-                    || self.denoise(&mut s0[0], x0, t, e0, false),
-                    || self.denoise(&mut s1[0], x1, t, e1, false),
-                );
-            } else {
-                self.denoise(&mut states[0], x, t, &mut e, split);
-            }
+            self.denoise(&mut state, x, t, &mut e);
             Ok(e)
         };
         let sample = || -> candle_core::Result<Vec<f32>> {
@@ -418,10 +449,14 @@ impl FusedPolicy {
     }
 }
 
-/// One thread's rows during sampling: the constant pre-activation parts and work buffers.
+/// The rows during sampling: per denoiser block, its output features' column blocks, and in
+/// those blocks the constant pre-activation parts and the work buffers.
 struct RowState {
     rows: usize,
-    base: Vec<Vec<f32>>,
-    pre: Vec<Vec<f32>>,
-    ys: Vec<Vec<f32>>,
+    blocks: Vec<Vec<Range<usize>>>,
+    base: Vec<Vec<Vec<f32>>>,
+    pre: Vec<Vec<Vec<f32>>>,
+    ys: Vec<Vec<Vec<f32>>>,
+    /// A single row's input blocks laid end to end (see [`FusedPolicy::input_blocks`]).
+    joined: Vec<f32>,
 }

@@ -56,6 +56,65 @@ impl<'a> Mat<'a> {
     }
 }
 
+/// One GEMM as the fused path called it: `a (m × k) · b (k × n)`, whether each operand was read
+/// transposed (its columns strided rather than contiguous) and whether the product was added to
+/// the destination. [`super::flops`] records these to count a step's FLOPs and replay them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+pub struct GemmCall {
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    pub a_transposed: bool,
+    pub b_transposed: bool,
+    pub accumulate: bool,
+}
+
+/// Where a recorded operand lived (its address is only an identity: the same weights, or the same
+/// pooled buffer, used again), how far it reached and its strides.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct OperandAt {
+    pub(super) addr: usize,
+    pub(super) extent: usize,
+    pub(super) rs: usize,
+    pub(super) cs: usize,
+}
+
+/// A recorded call with its operands' places, so that a replay reuses memory as the call did.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Recorded {
+    pub(super) call: GemmCall,
+    pub(super) a: OperandAt,
+    pub(super) b: OperandAt,
+    pub(super) dst: OperandAt,
+}
+
+impl<'a> Mat<'a> {
+    fn at(&self) -> OperandAt {
+        OperandAt {
+            addr: self.data.as_ptr() as usize,
+            extent: (self.rows - 1) * self.rs + (self.cols - 1) * self.cs + 1,
+            rs: self.rs,
+            cs: self.cs,
+        }
+    }
+    /// A view of `data` with the recorded strides.
+    pub(super) fn strided(data: &'a [f32], rows: usize, cols: usize, at: OperandAt) -> Self {
+        Mat {
+            data,
+            rows,
+            cols,
+            rs: at.rs,
+            cs: at.cs,
+        }
+    }
+}
+
+thread_local! {
+    /// The calls [`gemm_into`] made on this thread while a [`super::flops::record_gemms`] runs.
+    pub(super) static RECORDED: std::cell::RefCell<Option<Vec<Recorded>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
 /// `dst (m × n, row-major) [+]= a (m × k) · b (k × n)`.
 pub(super) fn gemm_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
@@ -72,6 +131,28 @@ pub(super) fn gemm_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     }
     a.check();
     b.check();
+    RECORDED.with(|r| {
+        if let Some(calls) = r.borrow_mut().as_mut() {
+            calls.push(Recorded {
+                call: GemmCall {
+                    m,
+                    n,
+                    k,
+                    a_transposed: a.cs != 1,
+                    b_transposed: b.cs != 1,
+                    accumulate,
+                },
+                a: a.at(),
+                b: b.at(),
+                dst: OperandAt {
+                    addr: dst.as_ptr() as usize,
+                    extent: m * n,
+                    rs: n,
+                    cs: 1,
+                },
+            });
+        }
+    });
     // SAFETY: the views were bounds-checked above and dst holds m·n values; gemm reads `a` and
     // `b` through the given strides only and writes dst's m × n block.
     unsafe {

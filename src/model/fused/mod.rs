@@ -18,7 +18,9 @@
 //!
 //! Inference ([`FusedPolicy`]) works on a snapshot of the weights (owned copies), projects the
 //! state and condition into the denoiser once per action and the timestep embedding once per
-//! policy, so each denoising step is only the hidden-to-hidden products.
+//! policy, so each denoising step is only the hidden-to-hidden products. On two threads each
+//! layer's output features are split between them (each reads half of the weights for all the
+//! rows).
 //!
 //! The kernels never see a [`Model`](super::Model): the model hands them a [`ParamSnapshot`]
 //! (its configuration, noise schedule and weights by checkpoint name), and
@@ -26,11 +28,13 @@
 //!
 //! Files, each using only those before it: `snapshot` ([`ParamSnapshot`]) and `threads`
 //! ([`default_threads`], the shared rayon pools) → `kernels` (GEMM on strided views, buffer
-//! pool, linear layers, MLP forward/backward) → `part` (forward and backward of one thread's
+//! pool, linear layers, MLP forward/backward) → `flops` (the GEMMs a step makes, counted and
+//! replayed alone: how close a step comes to the kernel's speed) and `part` (forward and backward of one thread's
 //! share of a batch) → `trainer` ([`FusedTrainer`]: the split, the threads, AdamW) and `infer`
 //! ([`FusedPolicy`]); `tests` compares them all with the candle path. This file only declares
 //! and re-exports.
 
+pub mod flops;
 mod infer;
 mod kernels;
 mod part;
@@ -42,6 +46,7 @@ mod trainer;
 mod tests;
 
 pub use infer::FusedPolicy;
+pub use kernels::GemmCall;
 pub use snapshot::ParamSnapshot;
 pub use threads::{default_threads, CandleThreads};
 pub use trainer::{FusedGrads, FusedTrainer};

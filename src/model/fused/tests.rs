@@ -1,6 +1,7 @@
 //! The fused path against the candle one: losses and every gradient against candle's autograd
 //! for every preset, the whole training step, and inference.
 
+use super::flops::record_gemms;
 use super::infer::FusedPolicy;
 use super::trainer::split_trajectories;
 use super::trainer::FusedTrainer;
@@ -143,11 +144,18 @@ fn fused_step_tracks_the_candle_step() {
     }
 }
 
+/// Every preset's fused actions equal candle's, on one and two threads. The second widths are
+/// wide enough (at least 64) for two threads to split each layer's output features between
+/// them (uneven blocks: 32 + 32, 48 + 48, with skips across them); the first are not.
 #[test]
 fn fused_policy_matches_candle_policy() {
-    for m in [Method::Lcsd, Method::LangDiffusion, Method::DiffusionLisa] {
+    for (m, widths) in [Method::Lcsd, Method::LangDiffusion, Method::DiffusionLisa]
+        .into_iter()
+        .flat_map(|m| [(m, vec![32, 16, 32]), (m, vec![64, 96, 64])])
+    {
         for every in [true, false] {
             let mut cfg = tiny_config(m);
+            cfg.denoiser_widths = widths.clone();
             cfg.condition_every_block = every;
             let model = Model::init(&cfg, 1).unwrap();
             let policy = model.policy().unwrap();
@@ -174,7 +182,10 @@ fn fused_policy_matches_candle_policy() {
                         assert_eq!(x.skills, y.skills);
                         assert_eq!(t1, t2);
                         for (p, q) in x.raw.iter().zip(&y.raw) {
-                            assert!((p - q).abs() < 1e-4, "{m} b={b} x{threads}: {p} vs {q}");
+                            assert!(
+                                (p - q).abs() < 1e-4,
+                                "{m} {widths:?} b={b} x{threads}: {p} vs {q}"
+                            );
                         }
                     }
                 }
@@ -268,4 +279,40 @@ fn a_snapshot_without_the_denoiser_is_an_error_item5() {
             .contains("policy.denoiser.blocks.0.hidden.weight"),
         "{err}"
     );
+}
+
+/// Issue 14 item 1: the recorded GEMMs of a training step are the model's layers: the
+/// forward of every linear layer at the batch's rows, and its input and weight gradients, so
+/// the count holds the layers' own arithmetic.
+#[test]
+fn a_training_step_is_counted_from_its_layers_item1() -> crate::model::Result<()> {
+    let cfg = ModelConfig::babyai(Method::LangDiffusion);
+    let rows = 8 * 4;
+    let batch = Batch::synthetic(&cfg, rows, 4, 0)?;
+    let mut model = Model::init(&cfg, 0)?;
+    model.set_threads(1);
+    let mut opt = model.optimizer()?;
+    let mut rng = ModelRng::new(1);
+    let (step, trace) = record_gemms(|| model.train_step(&batch, &mut opt, &mut rng, 1, 0));
+    step?;
+    let calls = trace.calls();
+    assert!(!calls.is_empty());
+    // Each hidden-to-hidden layer of the denoiser (p → w) makes its forward at the batch's
+    // rows (rows × p · p × w), its input gradient (rows × w · w × p) and its weight gradient
+    // (w × rows · rows × p).
+    let has = |m: usize, k: usize, n: usize| calls.iter().any(|c| (c.m, c.k, c.n) == (m, k, n));
+    let mut layers = 0.0;
+    for p in cfg.denoiser_widths.windows(2) {
+        let (i, o) = (p[0], p[1]);
+        assert!(has(rows, i, o), "forward {i}→{o} missing from {calls:?}");
+        assert!(has(rows, o, i), "input gradient {i}→{o} missing");
+        assert!(has(o, rows, i), "weight gradient {i}→{o} missing");
+        layers += 3.0 * 2.0 * (rows * i * o) as f64;
+    }
+    let flops = trace.flops();
+    assert!(
+        flops > layers,
+        "{flops} FLOPs, the hidden layers alone {layers}"
+    );
+    Ok(())
 }
