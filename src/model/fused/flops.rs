@@ -17,7 +17,7 @@ pub struct GemmTrace {
 impl GemmTrace {
     /// The calls' shapes.
     pub fn calls(&self) -> Vec<GemmCall> {
-        self.records.iter().map(|r| r.call).collect()
+        self.records.iter().map(Recorded::call).collect()
     }
     pub fn len(&self) -> usize {
         self.records.len()
@@ -29,7 +29,7 @@ impl GemmTrace {
     pub fn flops(&self) -> f64 {
         self.records
             .iter()
-            .map(|r| 2.0 * r.call.m as f64 * r.call.n as f64 * r.call.k as f64)
+            .map(|r| 2.0 * r.m as f64 * r.n as f64 * r.k as f64)
             .sum()
     }
     /// One contiguous `n × n × n` GEMM on operands of its own: the kernel's best case.
@@ -42,14 +42,10 @@ impl GemmTrace {
         };
         GemmTrace {
             records: vec![Recorded {
-                call: GemmCall {
-                    m: n,
-                    n,
-                    k: n,
-                    a_transposed: false,
-                    b_transposed: false,
-                    accumulate: false,
-                },
+                m: n,
+                n,
+                k: n,
+                accumulate: false,
                 a: contiguous(1, n, n),
                 b: contiguous(2, n, n),
                 dst: contiguous(3, n, n),
@@ -103,14 +99,13 @@ impl Arena {
 
     fn run(&mut self, trace: &GemmTrace) {
         for r in &trace.records {
-            let c = r.call;
             // The destination never shares an address with an operand (the call borrowed it
             // mutably), so it can be taken out while the operands are read.
             let mut dst = self.buffers.remove(&r.dst.addr).expect("sized in new");
             {
-                let a = Mat::strided(&self.buffers[&r.a.addr], c.m, c.k, r.a);
-                let b = Mat::strided(&self.buffers[&r.b.addr], c.k, c.n, r.b);
-                gemm_into(&mut dst, a, b, c.accumulate);
+                let a = Mat::strided(&self.buffers[&r.a.addr], r.m, r.k, r.a);
+                let b = Mat::strided(&self.buffers[&r.b.addr], r.k, r.n, r.b);
+                gemm_into(&mut dst, a, b, r.accumulate);
             }
             self.buffers.insert(r.dst.addr, dst);
         }

@@ -48,10 +48,16 @@ impl<'a> Mat<'a> {
             cs: self.cs,
         }
     }
+    /// Values from the first element to the last one the view reaches (non-empty views).
+    fn extent(&self) -> usize {
+        (self.rows - 1) * self.rs + (self.cols - 1) * self.cs + 1
+    }
     fn check(&self) {
         if self.rows > 0 && self.cols > 0 {
-            let last = (self.rows - 1) * self.rs + (self.cols - 1) * self.cs;
-            assert!(last < self.data.len(), "matrix view out of bounds");
+            assert!(
+                self.extent() <= self.data.len(),
+                "matrix view out of bounds"
+            );
         }
     }
 }
@@ -59,7 +65,7 @@ impl<'a> Mat<'a> {
 /// One GEMM as the fused path called it: `a (m × k) · b (k × n)`, whether each operand was read
 /// transposed (its columns strided rather than contiguous) and whether the product was added to
 /// the destination. [`super::flops`] records these to count a step's FLOPs and replay them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GemmCall {
     pub m: usize,
     pub n: usize,
@@ -79,20 +85,37 @@ pub(super) struct OperandAt {
     pub(super) cs: usize,
 }
 
-/// A recorded call with its operands' places, so that a replay reuses memory as the call did.
+/// A recorded call: its sizes and its operands' places, so that a replay reuses memory as the
+/// call did (the transpositions of [`GemmCall`] follow from the operands' strides).
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Recorded {
-    pub(super) call: GemmCall,
+    pub(super) m: usize,
+    pub(super) n: usize,
+    pub(super) k: usize,
+    pub(super) accumulate: bool,
     pub(super) a: OperandAt,
     pub(super) b: OperandAt,
     pub(super) dst: OperandAt,
+}
+
+impl Recorded {
+    pub(super) fn call(&self) -> GemmCall {
+        GemmCall {
+            m: self.m,
+            n: self.n,
+            k: self.k,
+            a_transposed: self.a.cs != 1,
+            b_transposed: self.b.cs != 1,
+            accumulate: self.accumulate,
+        }
+    }
 }
 
 impl<'a> Mat<'a> {
     fn at(&self) -> OperandAt {
         OperandAt {
             addr: self.data.as_ptr() as usize,
-            extent: (self.rows - 1) * self.rs + (self.cols - 1) * self.cs + 1,
+            extent: self.extent(),
             rs: self.rs,
             cs: self.cs,
         }
@@ -134,14 +157,10 @@ pub(super) fn gemm_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) {
     RECORDED.with(|r| {
         if let Some(calls) = r.borrow_mut().as_mut() {
             calls.push(Recorded {
-                call: GemmCall {
-                    m,
-                    n,
-                    k,
-                    a_transposed: a.cs != 1,
-                    b_transposed: b.cs != 1,
-                    accumulate,
-                },
+                m,
+                n,
+                k,
+                accumulate,
                 a: a.at(),
                 b: b.at(),
                 dst: OperandAt {
