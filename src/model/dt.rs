@@ -330,19 +330,19 @@ impl<'a> Dropout<'a> {
             Some(r) if self.p > 0.0 => r,
             _ => return Ok(x.clone()),
         };
-        let keep = 1.0 / (1.0 - self.p);
-        let mask: Vec<f32> = (0..x.elem_count())
-            .map(|_| {
-                if rng.uniform() < self.p {
-                    0.0
-                } else {
-                    keep as f32
-                }
-            })
-            .collect();
+        let mask = dropout_mask(rng, self.p, x.elem_count());
         let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
         x * mask
     }
+}
+
+/// `n` dropout multipliers drawn from `rng`: 0 with probability `p`, else 1/(1 − p) (the
+/// candle forward and the fused step draw their masks through this, in the same order).
+pub(crate) fn dropout_mask(rng: &mut ModelRng, p: f64, n: usize) -> Vec<f32> {
+    let keep = (1.0 / (1.0 - p)) as f32;
+    (0..n)
+        .map(|_| if rng.uniform() < p { 0.0 } else { keep })
+        .collect()
 }
 
 /// The Decision Transformer (see the module documentation).

@@ -15,14 +15,19 @@
 
 use super::batch::{Batch, DtWindows};
 use super::codebook::CodebookUpdate;
-use super::dt::{cross_entropy, DecisionTransformer, DtInput};
+use super::dt::{cross_entropy, dropout_mask, DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
-use super::lcsd::{Model, SkillForward};
+use super::fused::dt::{DtLayout, DtMasks, DtWindowsIn};
+use super::fused::FusedTrainer;
+use super::lcsd::{Model, PolicyHead, SkillForward};
+use super::optim::FusedAdamW;
 use super::option_selector::{OptionSelector, SelectorInput};
 use super::rng::ModelRng;
 use super::skill_decoder::mean_run_length;
-use super::step::{Losses, SkillStats};
+use super::step::{Losses, SkillStats, StepReport};
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
+use std::collections::HashMap;
 
 /// Rows `index` of `x` (B, D), where index B is a zero row: (W, width, D).
 fn gather(x: &Tensor, w: &DtWindows) -> Result<Tensor> {
@@ -141,13 +146,8 @@ impl Model {
         })
     }
 
-    /// `α L_skill + γ L_action` for `batch`, dropout drawn from `rng` (see the module doc).
-    pub(super) fn dt_loss(
-        &self,
-        dt: &DecisionTransformer,
-        batch: &Batch,
-        rng: &mut ModelRng,
-    ) -> Result<Losses> {
+    /// `batch` cut into the DT's windows, refused when a step lies beyond its timestep table.
+    fn checked_windows(&self, dt: &DecisionTransformer, batch: &Batch) -> Result<DtWindows> {
         batch.check_fits(&self.cfg)?;
         let windows = batch.dt_windows(self.cfg.dt.context);
         if let Some(i) = (0..windows.index.len()).find(|&i| {
@@ -158,6 +158,17 @@ impl Model {
                 windows.timesteps[i], dt.cfg.max_timestep
             )));
         }
+        Ok(windows)
+    }
+
+    /// `α L_skill + γ L_action` for `batch`, dropout drawn from `rng` (see the module doc).
+    pub(super) fn dt_loss(
+        &self,
+        dt: &DecisionTransformer,
+        batch: &Batch,
+        rng: &mut ModelRng,
+    ) -> Result<Losses> {
+        let windows = self.checked_windows(dt, batch)?;
         let sk = match &self.selector {
             Some(sel) => self.selector_forward(sel, batch, rng)?,
             None => self.skill_forward(batch)?,
@@ -184,5 +195,160 @@ impl Model {
             action_ce: Some(ce_v),
             stats: sk.stats,
         })
+    }
+}
+
+/// Rows `index` of `x` (rows of `d`), zeros where the index is `x`'s row count (padding).
+fn gather_rows(x: &[f32], d: usize, index: &[u32]) -> Vec<f32> {
+    let rows = x.len() / d.max(1);
+    let mut out = vec![0f32; index.len() * d];
+    for (o, &i) in out.chunks_exact_mut(d).zip(index) {
+        if (i as usize) < rows {
+            o.copy_from_slice(&x[i as usize * d..(i as usize + 1) * d]);
+        }
+    }
+    out
+}
+
+impl Model {
+    /// [`Model::train_step`] for the Decision-Transformer presets: the skill half (encoder,
+    /// selector, quantisation, decoder) on candle's autograd as in [`Model::train_step_candle`],
+    /// the transformer, its cross-entropy and its backward on the fused path
+    /// ([`FusedTrainer::dt_grads`]) with the same dropout masks from the same random stream.
+    /// The condition's gradient from the fused backward enters candle's backward of the skill
+    /// half as `Σ cond ⊙ ∂L/∂cond`, so the encoder learns from the action loss as before.
+    pub(super) fn dt_fused_step(
+        &mut self,
+        trainer: &FusedTrainer,
+        batch: &Batch,
+        opt: &mut FusedAdamW,
+        rng: &mut ModelRng,
+        iteration: u64,
+        epoch: u64,
+    ) -> Result<StepReport> {
+        self.maybe_kmeans_init(batch, rng)?;
+        let (losses, grads) = self.dt_fused_grads(trainer, batch, rng)?;
+        let total = losses.total.to_scalar::<f32>()?;
+        opt.step(&grads)?;
+        self.report(total, &losses, iteration, epoch, rng)
+    }
+
+    /// The losses and the gradient of every trainable weight for [`Model::dt_fused_step`]
+    /// (no weight is changed).
+    pub(crate) fn dt_fused_grads(
+        &self,
+        trainer: &FusedTrainer,
+        batch: &Batch,
+        rng: &mut ModelRng,
+    ) -> Result<(Losses, GradStore)> {
+        {
+            let dt = match &self.head {
+                PolicyHead::Dt(dt) => dt,
+                PolicyHead::Diffusion { .. } => {
+                    return Err(ModelError::config(
+                        "method",
+                        format!("{} has no Decision Transformer", self.cfg.method),
+                    ))
+                }
+            };
+            let windows = self.checked_windows(dt, batch)?;
+            let sk = match &self.selector {
+                Some(sel) => self.selector_forward(sel, batch, rng)?,
+                None => self.skill_forward(batch)?,
+            };
+            let (s_dim, _, a_dim) = batch.dims();
+            let c_dim = sk.cond.dims2()?.1;
+            let cond_host = sk.cond.flatten_all()?.to_vec1::<f32>()?;
+            let states = gather_rows(&batch.obs_host, s_dim, &windows.index);
+            let cond = gather_rows(&cond_host, c_dim, &windows.index);
+            let masks = if dt.cfg.dropout > 0.0 {
+                let p = dt.cfg.dropout;
+                let mut draw = |n: usize| dropout_mask(rng, p, n);
+                DtMasks::new(&dt.cfg, windows.windows, windows.width, Some(&mut draw))
+            } else {
+                DtMasks::new(&dt.cfg, windows.windows, windows.width, None)
+            };
+            let lay = DtLayout::new(&dt.cfg, s_dim, c_dim, a_dim, "policy.dt");
+            let named: HashMap<String, Tensor> =
+                dt.named_tensors("policy.dt").into_iter().collect();
+            let mut w = Vec::with_capacity(lay.len);
+            for (name, _, shape) in &lay.entries {
+                let t = named.get(name).ok_or_else(|| {
+                    ModelError::config("weights", format!("fused DT step: no tensor {name}"))
+                })?;
+                if t.dims() != shape.as_slice() {
+                    return Err(ModelError::config(
+                        "weights",
+                        format!(
+                            "fused DT step: tensor {name} has shape {:?}, expected {shape:?}",
+                            t.dims()
+                        ),
+                    ));
+                }
+                w.extend(t.flatten_all()?.to_vec1::<f32>()?);
+            }
+            let count: f32 = windows.weight.iter().sum();
+            if count <= 0.0 {
+                return Err(ModelError::Batch(
+                    "a batch without a step to train on".into(),
+                ));
+            }
+            let x = DtWindowsIn {
+                windows: windows.windows,
+                width: windows.width,
+                states: &states,
+                cond: &cond,
+                actions: &windows.actions,
+                timesteps: &windows.timesteps,
+                targets: &windows.targets,
+                weight: &windows.weight,
+            };
+            let need_dcond = sk.loss.is_some();
+            let scale = (self.cfg.gamma / count as f64) as f32;
+            let (g, nll, dcond) = trainer.dt_grads(&lay, &w, &x, &masks, scale, need_dcond);
+            let ce = (nll / count as f64) as f32;
+            let mut total = self.cfg.gamma * ce as f64;
+            let mut grads = match (&sk.loss, dcond) {
+                (Some(skill), Some(dc)) => {
+                    total += skill.to_scalar::<f32>()? as f64;
+                    // ∂L/∂cond per batch step: the window slots' gradients summed
+                    let b = batch.len();
+                    let mut gc = vec![0f32; b * c_dim];
+                    for (slot, &i) in windows.index.iter().enumerate() {
+                        if (i as usize) < b {
+                            let (dst, src) = (
+                                &mut gc[i as usize * c_dim..(i as usize + 1) * c_dim],
+                                &dc[slot * c_dim..(slot + 1) * c_dim],
+                            );
+                            for (d, &v) in dst.iter_mut().zip(src) {
+                                *d += v;
+                            }
+                        }
+                    }
+                    let gc = Tensor::from_vec(gc, (b, c_dim), &Device::Cpu)?;
+                    (skill + (&sk.cond * gc)?.sum_all()?)?.backward()?
+                }
+                (Some(skill), None) => {
+                    total += skill.to_scalar::<f32>()? as f64;
+                    skill.backward()?
+                }
+                (None, _) => Tensor::new(0f32, &Device::Cpu)?.backward()?,
+            };
+            for (name, off, shape) in &lay.entries {
+                let len: usize = shape.iter().product();
+                let gt = Tensor::from_slice(&g[*off..off + len], shape.as_slice(), &Device::Cpu)?;
+                grads.insert(&named[name], gt);
+            }
+            let losses = Losses {
+                total: Tensor::new(total as f32, &Device::Cpu)?,
+                ddpm: 0.0,
+                recon: sk.recon,
+                commit: sk.commit,
+                codebook: sk.codebook,
+                action_ce: Some(ce),
+                stats: sk.stats,
+            };
+            Ok((losses, grads))
+        }
     }
 }

@@ -532,7 +532,8 @@ impl Model {
     /// path with [`fused::default_threads`](super::fused::default_threads) threads (or those of
     /// [`Model::set_threads`]); the same computation and random stream as
     /// [`Model::train_step_candle`] (see `fused/tests.rs`). `iteration` is 1-based, `epoch`
-    /// 0-based. The DT presets have no fused step: they train on the candle path.
+    /// 0-based. For the DT presets the transformer is fused and the skill half stays on candle
+    /// ([`Model::dt_fused_step`]).
     pub fn train_step(
         &mut self,
         batch: &Batch,
@@ -541,11 +542,12 @@ impl Model {
         iteration: u64,
         epoch: u64,
     ) -> Result<StepReport> {
-        if matches!(self.head, PolicyHead::Dt(_)) {
-            return self.train_step_candle(batch, opt, rng, iteration, epoch);
-        }
         let trainer = self.trainer.take().unwrap_or_default();
-        let report = self.fused_step(&trainer, batch, opt, rng, iteration, epoch);
+        let report = if matches!(self.head, PolicyHead::Dt(_)) {
+            self.dt_fused_step(&trainer, batch, opt, rng, iteration, epoch)
+        } else {
+            self.fused_step(&trainer, batch, opt, rng, iteration, epoch)
+        };
         self.trainer = Some(trainer);
         report
     }

@@ -29,11 +29,13 @@
 //! Files, each using only those before it: `snapshot` ([`ParamSnapshot`]) and `threads`
 //! ([`default_threads`], the shared rayon pools) → `kernels` (GEMM on strided views, buffer
 //! pool, linear layers, MLP forward/backward) → `flops` (the GEMMs a step makes, counted and
-//! replayed alone: how close a step comes to the kernel's speed) and `part` (forward and backward of one thread's
-//! share of a batch) → `trainer` ([`FusedTrainer`]: the split, the threads, AdamW) and `infer`
+//! replayed alone: how close a step comes to the kernel's speed), `part` (forward and backward of one thread's
+//! share of a batch) and `dt` (the Decision Transformer's forward, cross-entropy and backward over
+//! one thread's windows) → `trainer` ([`FusedTrainer`]: the split, the threads, AdamW) and `infer`
 //! ([`FusedPolicy`]); `tests` compares them all with the candle path. This file only declares
 //! and re-exports.
 
+pub(crate) mod dt;
 pub mod flops;
 mod infer;
 mod kernels;

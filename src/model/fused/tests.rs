@@ -316,3 +316,88 @@ fn a_training_step_is_counted_from_its_layers_item1() -> crate::model::Result<()
     );
     Ok(())
 }
+
+/// The fused Decision Transformer's losses and gradients equal candle autograd's for `cfg`
+/// (the same dropout masks from the same stream: both leave the generator in the same state).
+fn check_dt(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
+    let mut model = Model::init(cfg, 23).unwrap();
+    model
+        .maybe_kmeans_init(batch, &mut ModelRng::new(4))
+        .unwrap();
+    let (mut r1, mut r2) = (ModelRng::new(9), ModelRng::new(9));
+    let reference = model.loss(batch, &mut r1).unwrap();
+    let grads = reference.total.backward().unwrap();
+    let (fused, fgrads) = model
+        .dt_fused_grads(&FusedTrainer::new(threads), batch, &mut r2)
+        .unwrap();
+    assert_eq!(r1.next_u64(), r2.next_u64(), "{label}: random streams");
+    let close = |a: f32, b: f32, what: &str| {
+        assert!(
+            (a - b).abs() <= 2e-5 * (1.0 + b.abs()),
+            "{label}: {what}: fused {a} vs candle {b}"
+        );
+    };
+    close(
+        fused.total.to_scalar::<f32>().unwrap(),
+        reference.total.to_scalar::<f32>().unwrap(),
+        "total",
+    );
+    close(
+        fused.action_ce.unwrap(),
+        reference.action_ce.unwrap(),
+        "action_ce",
+    );
+    close(fused.commit, reference.commit, "commit");
+    close(fused.recon, reference.recon, "recon");
+    let mut compared = 0;
+    for (name, var, _) in model.trainable().unwrap() {
+        let theirs = grads.get(var.as_tensor());
+        let ours = fgrads.get(var.as_tensor());
+        let (theirs, ours) = match (theirs, ours) {
+            (Some(t), Some(o)) => (
+                t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                o.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            ),
+            (None, None) => continue,
+            (t, o) => panic!(
+                "{label}: gradient of {name}: candle {}, fused {}",
+                t.is_some(),
+                o.is_some()
+            ),
+        };
+        let scale = max_abs(&theirs).max(1e-6);
+        let diff = ours
+            .iter()
+            .zip(&theirs)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            diff <= 2e-4 * scale + 1e-8,
+            "{label}: gradient of {name}: max diff {diff}, scale {scale}"
+        );
+        compared += 1;
+    }
+    assert!(compared > 16, "{label}: only {compared} gradients compared");
+}
+
+#[test]
+fn fused_dt_gradients_match_candle_autograd() {
+    for method in [
+        Method::LangDt,
+        Method::LcsdDt,
+        Method::Lisa,
+        Method::LisaInit,
+    ] {
+        for (layers, dropout) in [(1, 0.1), (2, 0.0), (2, 0.25)] {
+            let mut cfg = tiny_config(method);
+            cfg.dt.layers = layers;
+            cfg.dt.dropout = dropout;
+            let small = tiny_batch(&cfg, 3);
+            let large = Batch::synthetic(&cfg, 96, 9, 5).unwrap();
+            for threads in [1, 2] {
+                let label = format!("{method} layers {layers} dropout {dropout} threads {threads}");
+                check_dt(&cfg, &small, threads, &format!("{label} tiny batch"));
+                check_dt(&cfg, &large, threads, &format!("{label} 96 steps"));
+            }
+        }
+    }
+}

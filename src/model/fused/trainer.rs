@@ -4,6 +4,7 @@
 //! bookkeeping around it (k-means start, noise draw, codebook update, report) is
 //! [`Model::train_step`](crate::model::Model::train_step)'s.
 
+use super::dt::{dt_part, DtLayout, DtMasks, DtWindowsIn};
 use super::kernels::{add_into, Pool};
 use super::part::{build_params, part_step, tensor_slice, Coefs, Job, PartOut, Table};
 use super::snapshot::ParamSnapshot;
@@ -313,6 +314,84 @@ impl FusedTrainer {
         }
         self.recycle(std::mem::take(&mut g.parts));
         Ok(())
+    }
+
+    /// The Decision Transformer's loss and gradients over the windows of `x` with the weights
+    /// `w` (flat, in `lay`'s layout) and the dropout `masks`: the windows are shared out
+    /// between the trainer's threads ([`dt_part`] on each), their gradient buffers summed.
+    /// Returns the gradient (`lay`'s layout, scaled by `scale`), `Σ weight · (−log p)` and, with
+    /// `need_dcond`, the gradient with respect to each window step's condition (`W · T · C`).
+    pub(crate) fn dt_grads(
+        &self,
+        lay: &DtLayout,
+        w: &[f32],
+        x: &DtWindowsIn,
+        masks: &DtMasks,
+        scale: f32,
+        need_dcond: bool,
+    ) -> (Vec<f32>, f64, Option<Vec<f32>>) {
+        // below a few windows per thread the split costs more than it saves
+        let parts = self.threads.min(x.windows / 4).max(1);
+        let ranges: Vec<Range<usize>> = (0..parts)
+            .map(|i| x.windows * i / parts..x.windows * (i + 1) / parts)
+            .collect();
+        let run = |i: usize, range: Range<usize>| {
+            let mut wk = self.workers[i].lock().unwrap();
+            let wk = &mut *wk;
+            let mut g = std::mem::take(&mut wk.grads);
+            g.clear();
+            g.resize(lay.len, 0.0);
+            let out = dt_part(
+                lay,
+                w,
+                x,
+                masks,
+                range,
+                scale,
+                need_dcond,
+                &mut wk.pool,
+                &mut g,
+            );
+            (out, g)
+        };
+        let results: Vec<_> = match &self.pool {
+            Some(pool) if parts > 1 => {
+                let mut slots: Vec<Option<_>> = (0..parts).map(|_| None).collect();
+                pool.scope(|sc| {
+                    for (i, (range, slot)) in ranges.iter().zip(slots.iter_mut()).enumerate() {
+                        let run = &run;
+                        let range = range.clone();
+                        sc.spawn(move |_| *slot = Some(run(i, range)));
+                    }
+                });
+                slots
+                    .into_iter()
+                    .map(|s| s.expect("fused DT part"))
+                    .collect()
+            }
+            _ => ranges
+                .into_iter()
+                .enumerate()
+                .map(|(i, r)| run(i, r))
+                .collect(),
+        };
+        let mut nll = 0f64;
+        let mut dcond: Option<Vec<f32>> = need_dcond.then(Vec::new);
+        let mut total: Option<Vec<f32>> = None;
+        for (i, (o, g)) in results.into_iter().enumerate() {
+            nll += o.nll;
+            if let (Some(all), Some(part)) = (dcond.as_mut(), o.dcond) {
+                all.extend(part);
+            }
+            match total.as_mut() {
+                None => total = Some(g),
+                Some(t) => {
+                    add_into(t, &g);
+                    self.workers[i].lock().unwrap().grads = g;
+                }
+            }
+        }
+        (total.unwrap_or_default(), nll, dcond)
     }
 
     /// Hands the gradient buffers back for reuse.
