@@ -17,7 +17,7 @@ use super::batch::{Batch, DtWindows};
 use super::codebook::CodebookUpdate;
 use super::dt::{cross_entropy, dropout_mask, DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
-use super::fused::dt::{DtLayout, DtMasks, DtWindowsIn};
+use super::fused::dt::{flat_weights, DtLayout, DtMasks, DtWindowsIn};
 use super::fused::FusedTrainer;
 use super::lcsd::{Model, PolicyHead, SkillForward};
 use super::optim::FusedAdamW;
@@ -271,22 +271,7 @@ impl Model {
             let lay = DtLayout::new(&dt.cfg, s_dim, c_dim, a_dim, "policy.dt");
             let named: HashMap<String, Tensor> =
                 dt.named_tensors("policy.dt").into_iter().collect();
-            let mut w = Vec::with_capacity(lay.len);
-            for (name, _, shape) in &lay.entries {
-                let t = named.get(name).ok_or_else(|| {
-                    ModelError::config("weights", format!("fused DT step: no tensor {name}"))
-                })?;
-                if t.dims() != shape.as_slice() {
-                    return Err(ModelError::config(
-                        "weights",
-                        format!(
-                            "fused DT step: tensor {name} has shape {:?}, expected {shape:?}",
-                            t.dims()
-                        ),
-                    ));
-                }
-                w.extend(t.flatten_all()?.to_vec1::<f32>()?);
-            }
+            let w = flat_weights(&lay, &named)?;
             let count: f32 = windows.weight.iter().sum();
             if count <= 0.0 {
                 return Err(ModelError::Batch(

@@ -15,7 +15,7 @@ use super::diffusion::{
 };
 use super::dt::{DecisionTransformer, DtInput};
 use super::error::{ModelError, Result};
-use super::fused::FusedPolicy;
+use super::fused::{FusedDt, FusedPolicy};
 use super::lcsd::{Model, PolicyHead};
 use super::option_selector::{OptionSelector, SelectorInput};
 use super::rng::ModelRng;
@@ -34,7 +34,7 @@ impl Model {
                 schedule: self.schedule.clone(),
                 fused: Box::new(FusedPolicy::new(&self.param_snapshot())?),
             },
-            PolicyHead::Dt(dt) => Head::Dt(dt.snapshot()?),
+            PolicyHead::Dt(dt) => Head::Dt(dt.snapshot()?, Box::new(FusedDt::new(dt)?)),
         };
         Ok(Policy {
             cfg: self.cfg.clone(),
@@ -82,7 +82,8 @@ enum Head {
         /// Boxed: the kernels' copy of the weights and configuration is large.
         fused: Box<FusedPolicy>,
     },
-    Dt(DecisionTransformer),
+    /// The candle transformer (the reference) and its fused inference kernels.
+    Dt(DecisionTransformer, Box<FusedDt>),
 }
 
 impl Policy {
@@ -305,7 +306,7 @@ impl Policy {
                 let t = text.flatten_all()?.to_vec1::<f32>()?;
                 fused.act(&o, &t, trackers, sampler, rng)
             }
-            Head::Dt(dt) => self.act_dt(dt, obs, text, trackers),
+            Head::Dt(dt, fused) => self.act_dt(dt, Some(fused), obs, text, trackers),
         }
     }
 
@@ -320,7 +321,7 @@ impl Policy {
     ) -> Result<Act> {
         match &self.head {
             Head::Diffusion { fused, .. } => fused.act(obs, text, trackers, sampler, rng),
-            Head::Dt(dt) => {
+            Head::Dt(dt, fused) => {
                 let (s, l) = (self.cfg.state_dim, self.cfg.text_dim);
                 let b = trackers.len();
                 if obs.len() != b * s || text.len() != b * l {
@@ -332,16 +333,18 @@ impl Policy {
                 }
                 let o = Tensor::from_slice(obs, (b, s), &Device::Cpu)?;
                 let t = Tensor::from_slice(text, (b, l), &Device::Cpu)?;
-                self.act_dt(dt, &o, &t, trackers)
+                self.act_dt(dt, Some(fused), &o, &t, trackers)
             }
         }
     }
 
     /// Uses `threads` threads for [`Policy::act`] (default: `RAYON_NUM_THREADS`, else the
-    /// available parallelism). The Decision Transformer runs on candle's threads.
+    /// available parallelism), for the diffusion model's kernels and the Decision Transformer's.
+    /// (A `lisa` policy's option selector still runs on candle's threads.)
     pub fn with_fused_threads(mut self, threads: usize) -> Self {
-        if let Head::Diffusion { fused, .. } = &mut self.head {
-            **fused = (**fused).clone().with_threads(threads);
+        match &mut self.head {
+            Head::Diffusion { fused, .. } => **fused = (**fused).clone().with_threads(threads),
+            Head::Dt(_, fused) => **fused = (**fused).clone().with_threads(threads),
         }
         self
     }
@@ -350,21 +353,23 @@ impl Policy {
     pub fn fused(&self) -> Option<&FusedPolicy> {
         match &self.head {
             Head::Diffusion { fused, .. } => Some(fused.as_ref()),
-            Head::Dt(_) => None,
+            Head::Dt(..) => None,
         }
     }
 
     /// The policy is a Decision Transformer (else the diffusion model).
     pub fn is_dt(&self) -> bool {
-        matches!(self.head, Head::Dt(_))
+        matches!(self.head, Head::Dt(..))
     }
 
     /// One Decision-Transformer step per row: the condition (with LISA's holding), the window
     /// of the tracker's context and this state, the most likely action; the step joins the
-    /// context (trimmed to K − 1 steps).
+    /// context (trimmed to K − 1 steps). The logits come from the fused kernels when given,
+    /// else from the candle forward.
     fn act_dt(
         &self,
         dt: &DecisionTransformer,
+        fused: Option<&FusedDt>,
         obs: &Tensor,
         text: &Tensor,
         trackers: &mut [SkillTracker],
@@ -403,18 +408,28 @@ impl Policy {
                 ts[slot] = step.t.min(u32::MAX as usize) as u32;
             }
         }
-        let dev = Device::Cpu;
-        let x = DtInput {
-            states: Tensor::from_vec(st, (b, width, s), &dev)?,
-            cond: Tensor::from_vec(co, (b, width, c), &dev)?,
-            actions: Tensor::from_vec(ac, (b, width, a), &dev)?,
-            timesteps: ts,
+        let read: Vec<usize> = trackers.iter().map(keep).collect();
+        let logits: Vec<f32> = match fused {
+            Some(f) => f.logits(width, &st, &co, &ac, &ts, &read), // (B, A)
+            None => {
+                let dev = Device::Cpu;
+                let x = DtInput {
+                    states: Tensor::from_vec(st, (b, width, s), &dev)?,
+                    cond: Tensor::from_vec(co, (b, width, c), &dev)?,
+                    actions: Tensor::from_vec(ac, (b, width, a), &dev)?,
+                    timesteps: ts,
+                };
+                let all = dt.forward(&x, None)?.to_vec3::<f32>()?; // (B, width, A)
+                all.iter()
+                    .zip(&read)
+                    .flat_map(|(rows, &k)| rows[k].clone())
+                    .collect()
+            }
         };
-        let logits = dt.forward(&x, None)?.to_vec3::<f32>()?; // (B, width, A)
         let mut actions = Vec::with_capacity(b);
         let mut raw = vec![-1f32; b * a];
         for (r, tr) in trackers.iter_mut().enumerate() {
-            let row = &logits[r][keep(tr)];
+            let row = &logits[r * a..(r + 1) * a];
             let best = (0..a)
                 .max_by(|&x, &y| row[x].total_cmp(&row[y]).then(y.cmp(&x)))
                 .unwrap_or(0);
@@ -454,7 +469,7 @@ impl Policy {
                 ts.extend(denoiser.blocks.iter().map(|b| &b.hidden.weight));
                 ts.extend(time.mlp.layers.iter().map(|l| &l.weight));
             }
-            Head::Dt(dt) => ts.extend(dt.blocks.iter().map(|b| &b.qkv.weight)),
+            Head::Dt(dt, _) => ts.extend(dt.blocks.iter().map(|b| &b.qkv.weight)),
         }
         ts.extend(self.codebook.iter());
         ts.iter().any(|t| t.track_op())
@@ -476,7 +491,7 @@ impl Policy {
                 schedule,
                 ..
             } => (time, denoiser, schedule),
-            Head::Dt(dt) => return self.act_dt(dt, obs, text, trackers),
+            Head::Dt(dt, _) => return self.act_dt(dt, None, obs, text, trackers),
         };
         let b = batch_size(obs, text, trackers)?;
         let (cond, skills) = self.condition(obs, text, trackers)?;

@@ -19,28 +19,28 @@ use std::ops::Range;
 
 /// Offsets of a linear layer's weight (out, in) and bias (out) in the flat layout.
 #[derive(Clone, Copy, Debug)]
-struct LinAt {
-    w: usize,
-    b: usize,
-    out: usize,
-    inp: usize,
+pub(super) struct LinAt {
+    pub(super) w: usize,
+    pub(super) b: usize,
+    pub(super) out: usize,
+    pub(super) inp: usize,
 }
 
 /// Offsets of a LayerNorm's weight and bias.
 #[derive(Clone, Copy, Debug)]
-struct LnAt {
-    w: usize,
-    b: usize,
+pub(super) struct LnAt {
+    pub(super) w: usize,
+    pub(super) b: usize,
 }
 
 #[derive(Clone, Copy, Debug)]
-struct BlockAt {
-    ln1: LnAt,
-    qkv: LinAt,
-    proj: LinAt,
-    ln2: LnAt,
-    fc: LinAt,
-    out: LinAt,
+pub(super) struct BlockAt {
+    pub(super) ln1: LnAt,
+    pub(super) qkv: LinAt,
+    pub(super) proj: LinAt,
+    pub(super) ln2: LnAt,
+    pub(super) fc: LinAt,
+    pub(super) out: LinAt,
 }
 
 /// Where each weight of a Decision Transformer lies in one flat buffer (the same layout for
@@ -51,14 +51,14 @@ pub(crate) struct DtLayout {
     pub(crate) state_dim: usize,
     pub(crate) cond_dim: usize,
     pub(crate) action_dim: usize,
-    es: LinAt,
-    ec: LinAt,
-    ea: LinAt,
-    time: usize,
-    eln: LnAt,
-    blocks: Vec<BlockAt>,
-    lnf: LnAt,
-    head: LinAt,
+    pub(super) es: LinAt,
+    pub(super) ec: LinAt,
+    pub(super) ea: LinAt,
+    pub(super) time: usize,
+    pub(super) eln: LnAt,
+    pub(super) blocks: Vec<BlockAt>,
+    pub(super) lnf: LnAt,
+    pub(super) head: LinAt,
     /// (name, offset, shape) of every weight, in layout order.
     pub(crate) entries: Vec<(String, usize, Vec<usize>)>,
     pub(crate) len: usize,
@@ -212,7 +212,7 @@ pub(crate) struct DtPartOut {
     pub(crate) dcond: Option<Vec<f32>>,
 }
 
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -228,7 +228,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+pub(super) fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     for (v, &u) in y.iter_mut().zip(x) {
         *v += a * u;
     }
@@ -236,7 +236,14 @@ fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
 
 /// LayerNorm rows of width `h`: `y = x̂ · g + b` with `x̂ = (x − mean) / √(var + 1e-5)`; keeps
 /// `x̂` and `1 / √(var + 1e-5)` for the backward.
-fn ln_forward(x: &[f32], g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
+pub(super) fn ln_forward(
+    x: &[f32],
+    g: &[f32],
+    b: &[f32],
+    y: &mut [f32],
+    xhat: &mut [f32],
+    rstd: &mut [f32],
+) {
     let h = g.len();
     for (((xr, yr), xh), rs) in x
         .chunks_exact(h)
@@ -291,7 +298,7 @@ fn ln_backward(
 }
 
 /// `y = x Wᵀ + b` for the layer at `l` of the flat weights `p`, `x` (m, in).
-fn lin_fwd(p: &[f32], l: LinAt, x: &[f32], m: usize, y: &mut [f32], accumulate: bool) {
+pub(super) fn lin_fwd(p: &[f32], l: LinAt, x: &[f32], m: usize, y: &mut [f32], accumulate: bool) {
     gemm_into(
         y,
         Mat::new(x, m, l.inp),
@@ -300,7 +307,7 @@ fn lin_fwd(p: &[f32], l: LinAt, x: &[f32], m: usize, y: &mut [f32], accumulate: 
     );
 }
 
-fn add_rows(y: &mut [f32], b: &[f32]) {
+pub(super) fn add_rows(y: &mut [f32], b: &[f32]) {
     for row in y.chunks_exact_mut(b.len()) {
         for (v, &bb) in row.iter_mut().zip(b) {
             *v += bb;
@@ -749,4 +756,30 @@ fn split_two(g: &mut [f32], a: usize, b: usize, h: usize) -> (&mut [f32], &mut [
     debug_assert!(a + h <= b);
     let (lo, hi) = g.split_at_mut(b);
     (&mut lo[a..a + h], &mut hi[..h])
+}
+
+/// The weights of `named` (checkpoint name → tensor) flattened in `lay`'s order, each checked
+/// against the layout's shape.
+pub(crate) fn flat_weights(
+    lay: &DtLayout,
+    named: &std::collections::HashMap<String, candle_core::Tensor>,
+) -> crate::model::error::Result<Vec<f32>> {
+    use crate::model::error::ModelError;
+    let mut w = Vec::with_capacity(lay.len);
+    for (name, _, shape) in &lay.entries {
+        let t = named
+            .get(name)
+            .ok_or_else(|| ModelError::config("weights", format!("fused DT: no tensor {name}")))?;
+        if t.dims() != shape.as_slice() {
+            return Err(ModelError::config(
+                "weights",
+                format!(
+                    "fused DT: tensor {name} has shape {:?}, expected {shape:?}",
+                    t.dims()
+                ),
+            ));
+        }
+        w.extend(t.flatten_all()?.to_vec1::<f32>()?);
+    }
+    Ok(w)
 }

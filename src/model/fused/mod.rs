@@ -31,11 +31,12 @@
 //! pool, linear layers, MLP forward/backward) → `flops` (the GEMMs a step makes, counted and
 //! replayed alone: how close a step comes to the kernel's speed), `part` (forward and backward of one thread's
 //! share of a batch) and `dt` (the Decision Transformer's forward, cross-entropy and backward over
-//! one thread's windows) → `trainer` ([`FusedTrainer`]: the split, the threads, AdamW) and `infer`
+//! one thread's windows) → `dt_infer` ([`FusedDt`], its inference) and `trainer` ([`FusedTrainer`]: the split, the threads, AdamW) and `infer`
 //! ([`FusedPolicy`]); `tests` compares them all with the candle path. This file only declares
 //! and re-exports.
 
 pub(crate) mod dt;
+mod dt_infer;
 pub mod flops;
 mod infer;
 mod kernels;
@@ -47,6 +48,7 @@ mod trainer;
 #[cfg(test)]
 mod tests;
 
+pub use dt_infer::FusedDt;
 pub use infer::FusedPolicy;
 pub use kernels::GemmCall;
 pub use snapshot::ParamSnapshot;

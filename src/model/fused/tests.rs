@@ -401,3 +401,80 @@ fn fused_dt_gradients_match_candle_autograd() {
         }
     }
 }
+
+/// The fused DT inference's logits equal the candle forward's at the read steps, for windows
+/// of different lengths (each read at its own last step), on 1 and 2 threads; and a rollout's
+/// actions through `Policy::act` (fused) equal `Policy::act_candle`'s.
+#[test]
+fn fused_dt_inference_matches_candle_forward() {
+    use crate::model::dt::DtInput;
+    use crate::model::fused::FusedDt;
+    use crate::model::lcsd::PolicyHead;
+    for (method, layers) in [(Method::LangDt, 1), (Method::LcsdDt, 2), (Method::Lisa, 1)] {
+        let mut cfg = tiny_config(method);
+        cfg.dt.layers = layers;
+        let model = Model::init(&cfg, 31).unwrap();
+        let dt = match &model.head {
+            PolicyHead::Dt(dt) => dt,
+            _ => unreachable!("a DT preset"),
+        };
+        let (w, t) = (21, cfg.dt.context);
+        let (s, c, a) = (
+            dt.embed_state.in_dim(),
+            dt.embed_cond.in_dim(),
+            dt.embed_action.in_dim(),
+        );
+        let mut rng = ModelRng::new(5);
+        let mut vals = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+                .collect()
+        };
+        let (st, co) = (vals(w * t * s), vals(w * t * c));
+        let mut ac = vec![0f32; w * t * a];
+        for i in 0..w * t {
+            ac[i * a + (i * 5) % a] = 1.0;
+        }
+        let ts: Vec<u32> = (0..w * t).map(|i| (i % 40) as u32).collect(); // some beyond the table
+        let read: Vec<usize> = (0..w).map(|i| (i * 3) % t).collect();
+        let x = DtInput {
+            states: Tensor::from_slice(&st, (w, t, s), &candle_core::Device::Cpu).unwrap(),
+            cond: Tensor::from_slice(&co, (w, t, c), &candle_core::Device::Cpu).unwrap(),
+            actions: Tensor::from_slice(&ac, (w, t, a), &candle_core::Device::Cpu).unwrap(),
+            timesteps: ts.clone(),
+        };
+        let reference = dt.forward(&x, None).unwrap().to_vec3::<f32>().unwrap();
+        for threads in [1, 2] {
+            let fused = FusedDt::new(dt).unwrap().with_threads(threads);
+            let ours = fused.logits(t, &st, &co, &ac, &ts, &read);
+            assert_eq!(ours.len(), w * a);
+            for (i, &k) in read.iter().enumerate() {
+                for j in 0..a {
+                    let (o, r) = (ours[i * a + j], reference[i][k][j]);
+                    assert!(
+                        (o - r).abs() <= 1e-4 * (1.0 + r.abs()),
+                        "{method} threads {threads}: window {i} logit {j}: fused {o} vs candle {r}"
+                    );
+                }
+            }
+        }
+        // a rollout of 17 rows: act (fused) against act_candle, contexts filling up
+        let policy = model.policy().unwrap().with_fused_threads(2);
+        let b = 17;
+        let sampler = SamplerSpec::default();
+        let (mut t1, mut t2) = (vec![SkillTracker::new(); b], vec![SkillTracker::new(); b]);
+        for step in 0..cfg.dt.context + 3 {
+            let o = vals(b * cfg.state_dim);
+            let l = vals(b * cfg.text_dim);
+            let ot = Tensor::from_slice(&o, (b, cfg.state_dim), &candle_core::Device::Cpu).unwrap();
+            let lt = Tensor::from_slice(&l, (b, cfg.text_dim), &candle_core::Device::Cpu).unwrap();
+            let ours = policy
+                .act(&ot, &lt, &mut t1, &sampler, &mut ModelRng::new(1))
+                .unwrap();
+            let theirs = policy
+                .act_candle(&ot, &lt, &mut t2, &sampler, &mut ModelRng::new(1))
+                .unwrap();
+            assert_eq!(ours.discrete, theirs.discrete, "{method} step {step}");
+        }
+    }
+}
