@@ -336,6 +336,117 @@ fn lin_bwd_input(p: &[f32], l: LinAt, dy: &[f32], m: usize, dx: &mut [f32]) {
     );
 }
 
+/// Causal attention over each window's `n` tokens (`qkv` rows of 3H: queries, keys, values,
+/// head-major), without dropout on the output unless `keep` is given: at the query tokens
+/// `queries` (one per window) or, with `None`, at every token. Writes one row of `h` per query
+/// into `y` (window-major). `keep` = (probabilities out, dropout mask), both (windows, heads, n,
+/// n) and only with every token queried: the probabilities before dropout are stored (zeros
+/// above the diagonal) and the output uses them times the mask.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn attend(
+    qkv: &[f32],
+    windows: usize,
+    n: usize,
+    h: usize,
+    heads: usize,
+    queries: Option<&[usize]>,
+    y: &mut [f32],
+    mut keep: Option<(&mut [f32], &[f32])>,
+) {
+    let hd = h / heads;
+    let scale = 1.0 / (hd as f32).sqrt();
+    let mut row = vec![0f32; n];
+    let per = if queries.is_some() { 1 } else { n };
+    debug_assert!(keep.is_none() || queries.is_none());
+    y.fill(0.0);
+    for w in 0..windows {
+        for qi in 0..per {
+            let i = queries.map_or(qi, |q| q[w]);
+            let out = (w * per + qi) * h;
+            for hh in 0..heads {
+                let qo = (w * n + i) * 3 * h + hh * hd;
+                let q = &qkv[qo..qo + hd];
+                let mut mx = f32::NEG_INFINITY;
+                for (j, rv) in row.iter_mut().enumerate().take(i + 1) {
+                    let kj = (w * n + j) * 3 * h + h + hh * hd;
+                    *rv = dot(q, &qkv[kj..kj + hd]) * scale;
+                    mx = mx.max(*rv);
+                }
+                let mut sum = 0f32;
+                for rv in row.iter_mut().take(i + 1) {
+                    *rv = (*rv - mx).exp();
+                    sum += *rv;
+                }
+                let at = ((w * heads + hh) * n + i) * n;
+                let yv = &mut y[out + hh * hd..out + (hh + 1) * hd];
+                for (j, &e) in row.iter().enumerate().take(i + 1) {
+                    let pij = e / sum;
+                    let mult = match keep.as_mut() {
+                        Some((probs, mask)) => {
+                            probs[at + j] = pij;
+                            pij * mask[at + j]
+                        }
+                        None => pij,
+                    };
+                    let vj = (w * n + j) * 3 * h + 2 * h + hh * hd;
+                    axpy(yv, mult, &qkv[vj..vj + hd]);
+                }
+                if let Some((probs, _)) = keep.as_mut() {
+                    probs[at + i + 1..at + n].fill(0.0);
+                }
+            }
+        }
+    }
+}
+
+/// The MLP branch of a block over `m` rows of `x`: LN2's output `u` with its normalised rows
+/// `xh` and inverse deviations `rs`, the ReLU hidden layer `hid` (m, 4H) and the branch's output
+/// `out` (before dropout and the residual add). Buffers from `ws`.
+pub(super) struct MlpBranch {
+    pub(super) u: Vec<f32>,
+    pub(super) xh: Vec<f32>,
+    pub(super) rs: Vec<f32>,
+    pub(super) hid: Vec<f32>,
+    pub(super) out: Vec<f32>,
+}
+
+pub(super) fn mlp_branch(
+    p: &[f32],
+    b: &BlockAt,
+    x: &[f32],
+    m: usize,
+    h: usize,
+    ws: &mut Pool,
+) -> MlpBranch {
+    let (mut u, mut xh, mut rs) = (ws.get(m * h), ws.get(m * h), ws.get(m));
+    ln_forward(
+        x,
+        &p[b.ln2.w..b.ln2.w + h],
+        &p[b.ln2.b..b.ln2.b + h],
+        &mut u,
+        &mut xh,
+        &mut rs,
+    );
+    let mut hid = ws.get(m * 4 * h);
+    lin_fwd(p, b.fc, &u, m, &mut hid, false);
+    let bfc = &p[b.fc.b..b.fc.b + 4 * h];
+    for row in hid.chunks_exact_mut(4 * h) {
+        for (v, &bb) in row.iter_mut().zip(bfc) {
+            *v = (*v + bb).max(0.0);
+        }
+    }
+    let mut out = ws.get(m * h);
+    lin_fwd(p, b.out, &hid, m, &mut out, false);
+    add_rows(&mut out, &p[b.out.b..b.out.b + h]);
+    MlpBranch {
+        u,
+        xh,
+        rs,
+        hid,
+        out,
+    }
+}
+
 /// One block's activations kept for its backward.
 struct BlockAct {
     xh1: Vec<f32>,
@@ -452,71 +563,19 @@ pub(super) fn dt_part(
         add_rows(&mut qkv, &p[b.qkv.b..b.qkv.b + 3 * h]);
         let mut pr = ws.get(wc * nh * n * n);
         let mut y = ws.get(r * h);
-        y.fill(0.0);
-        let mut row = vec![0f32; n];
-        for w in 0..wc {
-            for hh in 0..nh {
-                let pb = (w * nh + hh) * n * n;
-                for i in 0..n {
-                    let qi = (w * n + i) * 3 * h + hh * hd;
-                    let q = &qkv[qi..qi + hd];
-                    let mut mx = f32::NEG_INFINITY;
-                    for (j, rv) in row.iter_mut().enumerate().take(i + 1) {
-                        let kj = (w * n + j) * 3 * h + h + hh * hd;
-                        *rv = dot(q, &qkv[kj..kj + hd]) * att_scale;
-                        mx = mx.max(*rv);
-                    }
-                    let mut sum = 0f32;
-                    for rv in row.iter_mut().take(i + 1) {
-                        *rv = (*rv - mx).exp();
-                        sum += *rv;
-                    }
-                    let prow = &mut pr[pb + i * n..pb + (i + 1) * n];
-                    let yi = (w * n + i) * h + hh * hd;
-                    for j in 0..n {
-                        if j <= i {
-                            let pij = row[j] / sum;
-                            prow[j] = pij;
-                            let vj = (w * n + j) * 3 * h + 2 * h + hh * hd;
-                            let (yv, vv) = (&mut y[yi..yi + hd], &qkv[vj..vj + hd]);
-                            axpy(yv, pij * am[pb + i * n + j], vv);
-                        } else {
-                            prow[j] = 0.0;
-                        }
-                    }
-                }
-            }
-        }
+        attend(&qkv, wc, n, h, nh, None, &mut y, Some((&mut pr, am)));
         // x += proj(y) ⊙ mask
         lin_fwd(p, b.proj, &y, r, &mut tmp, false);
         add_rows(&mut tmp, &p[b.proj.b..b.proj.b + h]);
         for ((v, &a), &m) in xs.iter_mut().zip(&tmp).zip(m1) {
             *v += a * m;
         }
-        let mut xh2 = ws.get(r * h);
-        let mut rs2 = ws.get(r);
-        let mut u2 = ws.get(r * h);
-        ln_forward(
-            &xs,
-            &p[b.ln2.w..b.ln2.w + h],
-            &p[b.ln2.b..b.ln2.b + h],
-            &mut u2,
-            &mut xh2,
-            &mut rs2,
-        );
-        let mut mm = ws.get(r * 4 * h);
-        lin_fwd(p, b.fc, &u2, r, &mut mm, false);
-        let bfc = &p[b.fc.b..b.fc.b + 4 * h];
-        for row in mm.chunks_exact_mut(4 * h) {
-            for (v, &bb) in row.iter_mut().zip(bfc) {
-                *v = (*v + bb).max(0.0);
-            }
-        }
-        lin_fwd(p, b.out, &mm, r, &mut tmp, false);
-        add_rows(&mut tmp, &p[b.out.b..b.out.b + h]);
-        for ((v, &a), &m) in xs.iter_mut().zip(&tmp).zip(m2) {
+        let mb = mlp_branch(p, b, &xs, r, h, ws);
+        for ((v, &a), &m) in xs.iter_mut().zip(&mb.out).zip(m2) {
             *v += a * m;
         }
+        ws.put(mb.out);
+        let (xh2, rs2, u2, mm) = (mb.xh, mb.rs, mb.u, mb.hid);
         acts.push(BlockAct {
             xh1,
             rs1,

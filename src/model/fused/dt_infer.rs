@@ -4,85 +4,19 @@
 //! the candle forward (`fused/tests.rs`).
 
 use super::dt::{
-    add_rows, axpy, dot, flat_weights, lin_fwd, ln_forward, BlockAt, DtLayout, DtWindowsIn,
+    add_rows, attend, flat_weights, lin_fwd, ln_forward, mlp_branch, BlockAt, DtLayout, DtWindowsIn,
 };
 use super::kernels::Pool;
 use super::threads::{default_threads, make_pool};
 use std::ops::Range;
 
-/// Causal attention of the query rows `queries` (token indices within each window, one per
-/// window, or every token when `None`) over the window's tokens up to them, without dropout:
-/// writes each query's output into `y` (one row of `h` per query, window-major).
-fn attend(
-    qkv: &[f32],
-    windows: usize,
-    n: usize,
-    h: usize,
-    heads: usize,
-    queries: Option<&[usize]>,
-    y: &mut [f32],
-) {
-    let hd = h / heads;
-    let scale = 1.0 / (hd as f32).sqrt();
-    let mut row = vec![0f32; n];
-    let per = if queries.is_some() { 1 } else { n };
-    y.fill(0.0);
-    for w in 0..windows {
-        for qi in 0..per {
-            let i = match queries {
-                Some(q) => q[w],
-                None => qi,
-            };
-            let out = (w * per + qi) * h;
-            for hh in 0..heads {
-                let qo = (w * n + i) * 3 * h + hh * hd;
-                let q = &qkv[qo..qo + hd];
-                let mut mx = f32::NEG_INFINITY;
-                for (j, rv) in row.iter_mut().enumerate().take(i + 1) {
-                    let kj = (w * n + j) * 3 * h + h + hh * hd;
-                    *rv = dot(q, &qkv[kj..kj + hd]) * scale;
-                    mx = mx.max(*rv);
-                }
-                let mut sum = 0f32;
-                for rv in row.iter_mut().take(i + 1) {
-                    *rv = (*rv - mx).exp();
-                    sum += *rv;
-                }
-                let yv = &mut y[out + hh * hd..out + (hh + 1) * hd];
-                for (j, &e) in row.iter().enumerate().take(i + 1) {
-                    let vj = (w * n + j) * 3 * h + 2 * h + hh * hd;
-                    axpy(yv, e / sum, &qkv[vj..vj + hd]);
-                }
-            }
-        }
-    }
-}
-
 /// `x += out(relu(fc(LN2(x))))` for the `m` rows of `x`, without dropout.
 fn mlp_residual(p: &[f32], b: &BlockAt, x: &mut [f32], m: usize, h: usize, ws: &mut Pool) {
-    let (mut u, mut xh, mut rs) = (ws.get(m * h), ws.get(m * h), ws.get(m));
-    ln_forward(
-        x,
-        &p[b.ln2.w..b.ln2.w + h],
-        &p[b.ln2.b..b.ln2.b + h],
-        &mut u,
-        &mut xh,
-        &mut rs,
-    );
-    let mut hid = ws.get(m * 4 * h);
-    lin_fwd(p, b.fc, &u, m, &mut hid, false);
-    let bfc = &p[b.fc.b..b.fc.b + 4 * h];
-    for row in hid.chunks_exact_mut(4 * h) {
-        for (v, &bb) in row.iter_mut().zip(bfc) {
-            *v = (*v + bb).max(0.0);
-        }
-    }
-    lin_fwd(p, b.out, &hid, m, &mut u, false);
-    add_rows(&mut u, &p[b.out.b..b.out.b + h]);
-    for (v, &a) in x.iter_mut().zip(&u) {
+    let mb = mlp_branch(p, b, x, m, h, ws);
+    for (v, &a) in x.iter_mut().zip(&mb.out) {
         *v += a;
     }
-    for v in [u, xh, rs, hid] {
+    for v in [mb.u, mb.xh, mb.rs, mb.hid, mb.out] {
         ws.put(v);
     }
 }
@@ -170,7 +104,7 @@ fn dt_logits(
         } else {
             (r, None)
         };
-        attend(&qkv, wn, n, h, nh, q, &mut y[..m * h]);
+        attend(&qkv, wn, n, h, nh, q, &mut y[..m * h], None);
         lin_fwd(p, b.proj, &y[..m * h], m, &mut tmp[..m * h], false);
         add_rows(&mut tmp[..m * h], &p[b.proj.b..b.proj.b + h]);
         if lastb {
