@@ -447,6 +447,44 @@ pub(super) fn mlp_branch(
     }
 }
 
+/// The tokens of `steps` steps before the embedding LayerNorm, interleaved state, action
+/// (`2 · steps` rows of H): `W_s s + b_s + W_c c + b_c + E[t]` and `W_a a + b_a + E[t]`, with
+/// `ts` the steps' rows of the timestep table.
+pub(super) fn embed_tokens(
+    lay: &DtLayout,
+    p: &[f32],
+    states: &[f32],
+    cond: &[f32],
+    actions: &[f32],
+    ts: &[usize],
+    ws: &mut Pool,
+) -> Vec<f32> {
+    let h = lay.cfg.hidden;
+    let steps = ts.len();
+    let mut s_tok = ws.get(steps * h);
+    lin_fwd(p, lay.es, states, steps, &mut s_tok, false);
+    lin_fwd(p, lay.ec, cond, steps, &mut s_tok, true);
+    let mut a_tok = ws.get(steps * h);
+    lin_fwd(p, lay.ea, actions, steps, &mut a_tok, false);
+    let mut x0 = ws.get(2 * steps * h);
+    let (bs, bc, ba) = (
+        &p[lay.es.b..lay.es.b + h],
+        &p[lay.ec.b..lay.ec.b + h],
+        &p[lay.ea.b..lay.ea.b + h],
+    );
+    for (i, &step) in ts.iter().enumerate() {
+        let e = &p[lay.time + step * h..lay.time + (step + 1) * h];
+        let (so, ao) = (2 * i * h, (2 * i + 1) * h);
+        for j in 0..h {
+            x0[so + j] = s_tok[i * h + j] + bs[j] + bc[j] + e[j];
+            x0[ao + j] = a_tok[i * h + j] + ba[j] + e[j];
+        }
+    }
+    ws.put(s_tok);
+    ws.put(a_tok);
+    x0
+}
+
 /// One block's activations kept for its backward.
 struct BlockAct {
     xh1: Vec<f32>,
@@ -501,29 +539,7 @@ pub(super) fn dt_part(
     let ar = w0 * nh * n * n..w1 * nh * n * n;
 
     // ---- embeddings
-    let mut s_tok = ws.get(rt * h);
-    lin_fwd(p, lay.es, states, rt, &mut s_tok, false);
-    lin_fwd(p, lay.ec, cond, rt, &mut s_tok, true);
-    let mut a_tok = ws.get(rt * h);
-    lin_fwd(p, lay.ea, actions, rt, &mut a_tok, false);
-    let mut x0 = ws.get(r * h);
-    {
-        let (bs, bc, ba) = (
-            &p[lay.es.b..lay.es.b + h],
-            &p[lay.ec.b..lay.ec.b + h],
-            &p[lay.ea.b..lay.ea.b + h],
-        );
-        for (i, &step) in ts.iter().enumerate() {
-            let e = &p[lay.time + step * h..lay.time + (step + 1) * h];
-            let (so, ao) = (2 * i * h, (2 * i + 1) * h);
-            for j in 0..h {
-                x0[so + j] = s_tok[i * h + j] + bs[j] + bc[j] + e[j];
-                x0[ao + j] = a_tok[i * h + j] + ba[j] + e[j];
-            }
-        }
-    }
-    ws.put(s_tok);
-    ws.put(a_tok);
+    let x0 = embed_tokens(lay, p, states, cond, actions, &ts, ws);
     let mut xs = ws.get(r * h); // the residual stream
     let mut xh0 = ws.get(r * h);
     let mut rs0 = ws.get(r);

@@ -4,7 +4,8 @@
 //! the candle forward (`fused/tests.rs`).
 
 use super::dt::{
-    add_rows, attend, flat_weights, lin_fwd, ln_forward, mlp_branch, BlockAt, DtLayout, DtWindowsIn,
+    add_rows, attend, embed_tokens, flat_weights, lin_fwd, ln_forward, mlp_branch, BlockAt,
+    DtLayout, DtWindowsIn,
 };
 use super::kernels::Pool;
 use super::threads::{default_threads, make_pool};
@@ -36,32 +37,14 @@ fn dt_logits(
     let a_dim = lay.action_dim;
     let (wn, t) = (x.windows, x.width);
     let n = 2 * t;
-    let (rt, r) = (wn * t, wn * n);
+    let r = wn * n;
     let last = cfg.max_timestep - 1;
-    let mut s_tok = ws.get(rt * h);
-    lin_fwd(p, lay.es, x.states, rt, &mut s_tok, false);
-    lin_fwd(p, lay.ec, x.cond, rt, &mut s_tok, true);
-    let mut a_tok = ws.get(rt * h);
-    lin_fwd(p, lay.ea, x.actions, rt, &mut a_tok, false);
-    let mut x0 = ws.get(r * h);
-    {
-        let (bs, bc, ba) = (
-            &p[lay.es.b..lay.es.b + h],
-            &p[lay.ec.b..lay.ec.b + h],
-            &p[lay.ea.b..lay.ea.b + h],
-        );
-        for (i, &step) in x.timesteps.iter().enumerate() {
-            let step = (step as usize).min(last);
-            let e = &p[lay.time + step * h..lay.time + (step + 1) * h];
-            let (so, ao) = (2 * i * h, (2 * i + 1) * h);
-            for j in 0..h {
-                x0[so + j] = s_tok[i * h + j] + bs[j] + bc[j] + e[j];
-                x0[ao + j] = a_tok[i * h + j] + ba[j] + e[j];
-            }
-        }
-    }
-    ws.put(s_tok);
-    ws.put(a_tok);
+    let ts: Vec<usize> = x
+        .timesteps
+        .iter()
+        .map(|&v| (v as usize).min(last))
+        .collect();
+    let mut x0 = embed_tokens(lay, p, x.states, x.cond, x.actions, &ts, ws);
     let (mut xs, mut xh, mut rs) = (ws.get(r * h), ws.get(r * h), ws.get(r));
     ln_forward(
         &x0,
