@@ -16,6 +16,20 @@ fn max_abs(v: &[f32]) -> f32 {
     v.iter().fold(0f32, |m, x| m.max(x.abs()))
 }
 
+/// `ours` equals `theirs` to 2e-4 of the latter's largest magnitude.
+fn assert_grad_close(ours: &[f32], theirs: &[f32], what: &str) {
+    assert_eq!(ours.len(), theirs.len(), "{what}: lengths");
+    let scale = max_abs(theirs).max(1e-6);
+    let diff = ours
+        .iter()
+        .zip(theirs)
+        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        diff <= 2e-4 * scale + 1e-8,
+        "{what}: max diff {diff}, scale {scale}"
+    );
+}
+
 /// Fused losses and gradients equal candle autograd's for `cfg`.
 fn check(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
     let model = Model::init(cfg, 21).unwrap();
@@ -64,15 +78,7 @@ fn check(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
             Some(g) => g.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
             None => vec![0.0; ours.len()],
         };
-        let scale = max_abs(&theirs).max(1e-6);
-        let diff = ours
-            .iter()
-            .zip(&theirs)
-            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-        assert!(
-            diff <= 2e-4 * scale + 1e-8,
-            "{label}: gradient of {name}: max diff {diff}, scale {scale}"
-        );
+        assert_grad_close(&ours, &theirs, &format!("{label}: gradient of {name}"));
     }
 }
 
@@ -365,15 +371,7 @@ fn check_dt(cfg: &ModelConfig, batch: &Batch, threads: usize, label: &str) {
                 o.is_some()
             ),
         };
-        let scale = max_abs(&theirs).max(1e-6);
-        let diff = ours
-            .iter()
-            .zip(&theirs)
-            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-        assert!(
-            diff <= 2e-4 * scale + 1e-8,
-            "{label}: gradient of {name}: max diff {diff}, scale {scale}"
-        );
+        assert_grad_close(&ours, &theirs, &format!("{label}: gradient of {name}"));
         compared += 1;
     }
     assert!(compared > 16, "{label}: only {compared} gradients compared");
