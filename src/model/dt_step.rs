@@ -241,99 +241,93 @@ impl Model {
         batch: &Batch,
         rng: &mut ModelRng,
     ) -> Result<(Losses, GradStore)> {
-        {
-            let dt = match &self.head {
-                PolicyHead::Dt(dt) => dt,
-                PolicyHead::Diffusion { .. } => {
-                    return Err(ModelError::config(
-                        "method",
-                        format!("{} has no Decision Transformer", self.cfg.method),
-                    ))
-                }
-            };
-            let windows = self.checked_windows(dt, batch)?;
-            let sk = match &self.selector {
-                Some(sel) => self.selector_forward(sel, batch, rng)?,
-                None => self.skill_forward(batch)?,
-            };
-            let (s_dim, _, a_dim) = batch.dims();
-            let c_dim = sk.cond.dims2()?.1;
-            let cond_host = sk.cond.flatten_all()?.to_vec1::<f32>()?;
-            let states = gather_rows(&batch.obs_host, s_dim, &windows.index);
-            let cond = gather_rows(&cond_host, c_dim, &windows.index);
-            let masks = if dt.cfg.dropout > 0.0 {
-                let p = dt.cfg.dropout;
-                let mut draw = |n: usize| dropout_mask(rng, p, n);
-                DtMasks::new(&dt.cfg, windows.windows, windows.width, Some(&mut draw))
-            } else {
-                DtMasks::new(&dt.cfg, windows.windows, windows.width, None)
-            };
-            let lay = DtLayout::new(&dt.cfg, s_dim, c_dim, a_dim, "policy.dt");
-            let named: HashMap<String, Tensor> =
-                dt.named_tensors("policy.dt").into_iter().collect();
-            let w = flat_weights(&lay, &named)?;
-            let count: f32 = windows.weight.iter().sum();
-            if count <= 0.0 {
-                return Err(ModelError::Batch(
-                    "a batch without a step to train on".into(),
-                ));
+        let dt = match &self.head {
+            PolicyHead::Dt(dt) => dt,
+            PolicyHead::Diffusion { .. } => {
+                return Err(ModelError::config(
+                    "method",
+                    format!("{} has no Decision Transformer", self.cfg.method),
+                ))
             }
-            let x = DtWindowsIn {
-                windows: windows.windows,
-                width: windows.width,
-                states: &states,
-                cond: &cond,
-                actions: &windows.actions,
-                timesteps: &windows.timesteps,
-                targets: &windows.targets,
-                weight: &windows.weight,
-            };
-            let need_dcond = sk.loss.is_some();
-            let scale = (self.cfg.gamma / count as f64) as f32;
-            let (g, nll, dcond) = trainer.dt_grads(&lay, &w, &x, &masks, scale, need_dcond);
-            let ce = (nll / count as f64) as f32;
-            let mut total = self.cfg.gamma * ce as f64;
-            let mut grads = match (&sk.loss, dcond) {
-                (Some(skill), Some(dc)) => {
-                    total += skill.to_scalar::<f32>()? as f64;
-                    // ∂L/∂cond per batch step: the window slots' gradients summed
-                    let b = batch.len();
-                    let mut gc = vec![0f32; b * c_dim];
-                    for (slot, &i) in windows.index.iter().enumerate() {
-                        if (i as usize) < b {
-                            let (dst, src) = (
-                                &mut gc[i as usize * c_dim..(i as usize + 1) * c_dim],
-                                &dc[slot * c_dim..(slot + 1) * c_dim],
-                            );
-                            for (d, &v) in dst.iter_mut().zip(src) {
-                                *d += v;
-                            }
+        };
+        let windows = self.checked_windows(dt, batch)?;
+        let count: f32 = windows.weight.iter().sum();
+        if count <= 0.0 {
+            return Err(ModelError::Batch(
+                "a batch without a step to train on".into(),
+            ));
+        }
+        let sk = match &self.selector {
+            Some(sel) => self.selector_forward(sel, batch, rng)?,
+            None => self.skill_forward(batch)?,
+        };
+        let (s_dim, _, a_dim) = batch.dims();
+        let c_dim = sk.cond.dims2()?.1;
+        let cond_host = sk.cond.flatten_all()?.to_vec1::<f32>()?;
+        let states = gather_rows(&batch.obs_host, s_dim, &windows.index);
+        let cond = gather_rows(&cond_host, c_dim, &windows.index);
+        let masks = if dt.cfg.dropout > 0.0 {
+            let p = dt.cfg.dropout;
+            let mut draw = |n: usize| dropout_mask(rng, p, n);
+            DtMasks::new(&dt.cfg, windows.windows, windows.width, Some(&mut draw))
+        } else {
+            DtMasks::new(&dt.cfg, windows.windows, windows.width, None)
+        };
+        let lay = DtLayout::new(&dt.cfg, s_dim, c_dim, a_dim, "policy.dt");
+        let named: HashMap<String, Tensor> = dt.named_tensors("policy.dt").into_iter().collect();
+        let w = flat_weights(&lay, &named)?;
+        let x = DtWindowsIn {
+            windows: windows.windows,
+            width: windows.width,
+            states: &states,
+            cond: &cond,
+            actions: &windows.actions,
+            timesteps: &windows.timesteps,
+            targets: &windows.targets,
+            weight: &windows.weight,
+        };
+        let need_dcond = sk.loss.is_some();
+        let scale = (self.cfg.gamma / count as f64) as f32;
+        let (g, nll, dcond) = trainer.dt_grads(&lay, &w, &x, &masks, scale, need_dcond);
+        let ce = (nll / count as f64) as f32;
+        let mut total = self.cfg.gamma * ce as f64;
+        let mut grads = match (&sk.loss, dcond) {
+            (Some(skill), Some(dc)) => {
+                total += skill.to_scalar::<f32>()? as f64;
+                // ∂L/∂cond per batch step: the window slots' gradients summed
+                let b = batch.len();
+                let mut gc = vec![0f32; b * c_dim];
+                for (slot, &i) in windows.index.iter().enumerate() {
+                    if (i as usize) < b {
+                        let (dst, src) = (
+                            &mut gc[i as usize * c_dim..(i as usize + 1) * c_dim],
+                            &dc[slot * c_dim..(slot + 1) * c_dim],
+                        );
+                        for (d, &v) in dst.iter_mut().zip(src) {
+                            *d += v;
                         }
                     }
-                    let gc = Tensor::from_vec(gc, (b, c_dim), &Device::Cpu)?;
-                    (skill + (&sk.cond * gc)?.sum_all()?)?.backward()?
                 }
-                (Some(skill), None) => {
-                    total += skill.to_scalar::<f32>()? as f64;
-                    skill.backward()?
-                }
-                (None, _) => Tensor::new(0f32, &Device::Cpu)?.backward()?,
-            };
-            for (name, off, shape) in &lay.entries {
-                let len: usize = shape.iter().product();
-                let gt = Tensor::from_slice(&g[*off..off + len], shape.as_slice(), &Device::Cpu)?;
-                grads.insert(&named[name], gt);
+                let gc = Tensor::from_vec(gc, (b, c_dim), &Device::Cpu)?;
+                (skill + (&sk.cond * gc)?.sum_all()?)?.backward()?
             }
-            let losses = Losses {
-                total: Tensor::new(total as f32, &Device::Cpu)?,
-                ddpm: 0.0,
-                recon: sk.recon,
-                commit: sk.commit,
-                codebook: sk.codebook,
-                action_ce: Some(ce),
-                stats: sk.stats,
-            };
-            Ok((losses, grads))
+            // without a skill loss nothing on candle's side is trained (the condition is data)
+            _ => Tensor::new(0f32, &Device::Cpu)?.backward()?,
+        };
+        for (name, off, shape) in &lay.entries {
+            let len: usize = shape.iter().product();
+            let gt = Tensor::from_slice(&g[*off..off + len], shape.as_slice(), &Device::Cpu)?;
+            grads.insert(&named[name], gt);
         }
+        let losses = Losses {
+            total: Tensor::new(total as f32, &Device::Cpu)?,
+            ddpm: 0.0,
+            recon: sk.recon,
+            commit: sk.commit,
+            codebook: sk.codebook,
+            action_ce: Some(ce),
+            stats: sk.stats,
+        };
+        Ok((losses, grads))
     }
 }
